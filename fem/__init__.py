@@ -1,0 +1,15 @@
+"""fem: thick granular surface flows (Aradian, Raphaël, de Gennes) with DOLFINx 0.5.2.
+
+Scripts use `fem.run(scene)` with a scene from `fem.load_scene(path)`.
+"""
+from .scene import SceneError, load as load_scene  # noqa: F401
+
+
+def run(scene, **kwargs):
+    """Run a Scene (or a scene file path); see fem.run.run."""
+    from .run import run as _run
+    from .scene import Scene, load
+
+    if not isinstance(scene, Scene):
+        scene = load(scene)
+    return _run(scene, **kwargs)

@@ -1,0 +1,139 @@
+"""Command line: `fem run SCENE`, `fem view DIR`.  Also `python -m fem`.
+
+Only this module configures logging; only rank 0 logs.  Any argument that
+starts with a single dash and is not one of ours (`-ts_type bdf`,
+`-snes_monitor`, ...) goes to PETSc's options database.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+DEFAULT_OUT = Path("results")
+
+
+class _OneLine(argparse.ArgumentParser):
+    def error(self, message):
+        sys.stderr.write(f"fem: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _OneLine(prog="fem", description="Thick granular surface flows (Aradian, Raphaël, de Gennes) in DOLFINx.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_OneLine)
+    r = sub.add_parser("run", help="run a scene file")
+    r.add_argument("scene")
+    r.add_argument("--out", help="output folder (default results/<scene name>)")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a scene value")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
+    v = sub.add_parser("view", help="render the fields of a run folder with pyvista")
+    v.add_argument("folder")
+    v.add_argument("--png", help="image file (default FOLDER/view.png)")
+    v.add_argument("--window", action="store_true", help="also open a window (needs a display)")
+    return p
+
+
+def _split_petsc(argv: list[str]) -> tuple[list[str], list[str]]:
+    ours, petsc, i = [], [], 0
+    known = {"--out", "--set", "--overwrite", "--quiet", "--png", "--window", "-h", "--help"}
+    while i < len(argv):
+        a = argv[i]
+        if a.startswith("-") and not a.startswith("--") and a not in known and len(a) > 2:
+            petsc.append(a)
+            if i + 1 < len(argv) and not argv[i + 1].startswith("-"):
+                petsc.append(argv[i + 1])
+                i += 1
+        else:
+            ours.append(a)
+        i += 1
+    return ours, petsc
+
+
+def _configure_logging(quiet: bool) -> None:
+    from mpi4py import MPI
+
+    level = logging.WARNING if quiet else logging.INFO
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = []
+    root.setLevel(logging.WARNING)
+    fem_log = logging.getLogger("fem")
+    fem_log.handlers[:] = [handler] if MPI.COMM_WORLD.rank == 0 else [logging.NullHandler()]
+    fem_log.setLevel(level)
+    fem_log.propagate = False
+    for noisy in ("ffcx", "UFL", "dolfinx"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ours, petsc = _split_petsc(argv)
+    args = _parser().parse_args(ours)
+    _configure_logging(getattr(args, "quiet", False))
+    from mpi4py import MPI
+
+    from .scene import SceneError
+    from .stepper import SolverError
+
+    rank0 = MPI.COMM_WORLD.rank == 0
+    try:
+        if petsc:
+            from petsc4py import PETSc
+
+            PETSc.Options().insertString(" ".join(petsc))
+        if args.command == "run":
+            return _run(args)
+        return _view(args)
+    except (SceneError, SolverError) as exc:
+        if rank0:
+            sys.stderr.write(f"fem: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        if rank0:
+            sys.stderr.write("fem: interrupted; no output was committed\n")
+        return 130
+
+
+def _run(args) -> int:
+    from mpi4py import MPI
+
+    from . import scene as scene_mod
+    from .run import run
+
+    sc = scene_mod.load(args.scene, args.set)
+    out = Path(args.out) if args.out else DEFAULT_OUT / sc.name
+    result = run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet)
+    if MPI.COMM_WORLD.rank == 0:
+        print(format_table(result.summary))
+        print(f"outputs in {result.out_dir}")
+    return 0
+
+
+def format_table(s: dict) -> str:
+    """The table of finite-element against analytic values that `fem run` prints."""
+    a, m = s["analytic"], s["measured"]
+    lines = [f"{s['scene']}: {s['scheme'].upper()}-P{s['degree']}, ts {s['ts']}, CFL {s['cfl']}, "
+             f"{s['cells']} cells, {s['steps']} steps, {s['ranks']} rank(s)",
+             f"{'quantity':<24}{'analytic':>14}{'FE':>14}{'rel. diff':>12}"]
+    for name, fe in (("R_max", m["R_max"]), ("t_Qmax ~ t_exit", m["t_Qmax"])):
+        ref = a["R_max"] if name == "R_max" else a["t_exit"]
+        lines.append(f"{name:<24}{ref:>14.6g}{fe:>14.6g}{(fe - ref) / ref:>12.2e}")
+    lines.append(f"{'mass balance':<24}{'0':>14}{m['mass_balance']:>14.3e}")
+    lines.append(f"{'t':>10} {'stage':>6} {'rel L1 R':>12} {'rel L1 h~':>12}")
+    for e in s["errors"]:
+        lines.append(f"{e['t']:>10.4f} {e['stage']:>6} {e['rel_l1_R']:>12.3e} {e['rel_l1_h_tilde']:>12.3e}")
+    w = s["wall_s"]
+    lines.append(f"wall time: JIT {w['jit']:.2f} s, solve {w['solve']:.2f} s, total {w['total']:.2f} s")
+    return "\n".join(lines)
+
+
+def _view(args) -> int:
+    from .view import render
+
+    png = render(Path(args.folder), Path(args.png) if args.png else None, window=args.window)
+    print(f"wrote {png}")
+    return 0

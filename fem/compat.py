@@ -1,0 +1,201 @@
+"""Every call that is specific to DOLFINx 0.5.2 lives here.
+
+Moving to a newer DOLFINx (0.9 on Debian 13) means editing this module only:
+function-space construction (`fem.FunctionSpace` → `fem.functionspace`), the
+mixed element (`ufl.MixedElement` → basix.ufl), `Function.vector` (→
+`x.petsc_vec`), the scatter calls, the JIT options and the XDMF writer.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import ufl
+from dolfinx import fem as _fem
+from dolfinx import io as _io
+from dolfinx import mesh as _mesh
+from dolfinx.fem import petsc as _fem_petsc
+from mpi4py import MPI
+from petsc4py import PETSc
+
+ScalarType = PETSc.ScalarType
+
+
+def interval_mesh(comm: MPI.Comm, vertices_x: np.ndarray | None):
+    """An interval mesh from sorted vertex coordinates, ghosted across shared facets.
+
+    Rank 0 supplies the cells; DOLFINx partitions them.
+    """
+    if comm.rank == 0:
+        x = np.asarray(vertices_x, dtype=np.float64).reshape(-1, 1)
+        n = x.shape[0] - 1
+        cells = np.stack([np.arange(n), np.arange(1, n + 1)], axis=1).astype(np.int64)
+    else:
+        x = np.zeros((0, 1), dtype=np.float64)
+        cells = np.zeros((0, 2), dtype=np.int64)
+    domain = ufl.Mesh(ufl.VectorElement("Lagrange", ufl.interval, 1))
+    return _mesh.create_mesh(comm, cells, x, domain, ghost_mode=_mesh.GhostMode.shared_facet)
+
+
+def uniform_interval_mesh(comm: MPI.Comm, n: int, length: float):
+    return _mesh.create_interval(comm, n, [0.0, length], ghost_mode=_mesh.GhostMode.shared_facet)
+
+
+def mixed_space(mesh, family: str, degree: int, count: int = 2):
+    """A mixed space of `count` equal scalar Lagrange (CG or DG) fields."""
+    el = ufl.FiniteElement(family, mesh.ufl_cell(), degree)
+    return _fem.FunctionSpace(mesh, ufl.MixedElement([el] * count))
+
+
+def scalar_space(mesh, family: str, degree: int):
+    return _fem.FunctionSpace(mesh, (family, degree))
+
+
+def sub_space(W, i: int):
+    """(collapsed sub-space, map from its dofs to W's dofs)."""
+    V, dofs = W.sub(i).collapse()
+    return V, np.asarray(dofs, dtype=np.int32)
+
+
+def constant(mesh, value: float):
+    return _fem.Constant(mesh, ScalarType(value))
+
+
+def function(V, name: str | None = None):
+    f = _fem.Function(V)
+    if name:
+        f.name = name
+    return f
+
+
+def petsc_vector(f) -> PETSc.Vec:
+    return f.vector
+
+
+def scatter_forward(f) -> None:
+    f.x.scatter_forward()
+
+
+def compile_form(ufl_form, timer: dict | None = None):
+    """JIT-compile a UFL form once; accumulate the time in timer['jit']."""
+    t0 = time.perf_counter()
+    compiled = _fem.form(ufl_form, jit_params={"cffi_extra_compile_args": ["-O2"]})
+    if timer is not None:
+        timer["jit"] = timer.get("jit", 0.0) + time.perf_counter() - t0
+    return compiled
+
+
+def create_vector(compiled):
+    return _fem_petsc.create_vector(compiled)
+
+
+def create_matrix(compiled):
+    return _fem_petsc.create_matrix(compiled)
+
+
+def assemble_vector_into(b: PETSc.Vec, compiled) -> None:
+    """b ← assembled form, owned entries complete (ghost contributions added)."""
+    with b.localForm() as loc:
+        loc.set(0.0)
+    _fem_petsc.assemble_vector(b, compiled)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+
+def assemble_matrix_into(A: PETSc.Mat, compiled, bcs=()) -> None:
+    A.zeroEntries()
+    _fem_petsc.assemble_matrix(A, compiled, bcs=list(bcs))
+    A.assemble()
+
+
+def assemble_matrix(compiled, bcs=()) -> PETSc.Mat:
+    A = _fem_petsc.assemble_matrix(compiled, bcs=list(bcs))
+    A.assemble()
+    return A
+
+
+def set_bc_residual(F: PETSc.Vec, bcs, x: PETSc.Vec) -> None:
+    """Rows of Dirichlet dofs of a nonlinear residual become x − g."""
+    _fem_petsc.set_bc(F, list(bcs), x, -1.0)
+
+
+def dirichlet_zero(W, i: int, marker):
+    """Homogeneous Dirichlet condition on field i of the mixed space W where marker(x)."""
+    V, _ = W.sub(i).collapse()
+    dofs = _fem.locate_dofs_geometrical((W.sub(i), V), marker)
+    zero = _fem.Function(V)
+    return _fem.dirichletbc(zero, dofs, W.sub(i))
+
+
+def locate_dofs(W, i: int, marker) -> np.ndarray:
+    """Local indices in W of the dofs of field i at points where marker(x)."""
+    V, _ = W.sub(i).collapse()
+    dofs = _fem.locate_dofs_geometrical((W.sub(i), V), marker)
+    return np.asarray(dofs[0], dtype=np.int32)
+
+
+def owned_size(V) -> int:
+    im = V.dofmap.index_map
+    return im.size_local * V.dofmap.index_map_bs
+
+
+def global_offset(V) -> int:
+    im = V.dofmap.index_map
+    return im.local_range[0] * V.dofmap.index_map_bs
+
+
+def owned_cells(mesh) -> int:
+    return mesh.topology.index_map(mesh.topology.dim).size_local
+
+
+def cell_dofs(V, ncells: int) -> np.ndarray:
+    """(ncells, dofs per cell) local dof indices of the first ncells cells."""
+    return np.asarray(V.dofmap.list.array, dtype=np.int32).reshape(-1, V.dofmap.dof_layout.num_dofs)[:ncells]
+
+
+def dof_x(V) -> np.ndarray:
+    return V.tabulate_dof_coordinates()[:, 0]
+
+
+def cell_vertex_x(mesh, ncells: int) -> np.ndarray:
+    """(ncells, 2) sorted vertex coordinates of the first ncells cells."""
+    g = np.asarray(mesh.geometry.dofmap.array, dtype=np.int64).reshape(-1, 2)[:ncells]
+    xv = mesh.geometry.x[:, 0][g]
+    return np.sort(xv, axis=1)
+
+
+def interpolate(f, expression) -> None:
+    """f ← interpolation of a NumPy callable of x (shape (3, n))."""
+    f.interpolate(expression)
+
+
+class SerialXDMF:
+    """XDMF time series written by one process (rank 0) on COMM_SELF."""
+
+    def __init__(self, path: str, vertices_x: np.ndarray, cells: np.ndarray):
+        self._file = _io.XDMFFile(MPI.COMM_SELF, path, "w")
+        domain = ufl.Mesh(ufl.VectorElement("Lagrange", ufl.interval, 1))
+        self.mesh = _mesh.create_mesh(MPI.COMM_SELF, cells.astype(np.int64),
+                                      vertices_x.reshape(-1, 1), domain)
+        self._file.write_mesh(self.mesh)
+        self.space = _fem.FunctionSpace(self.mesh, ("CG", 1))
+        # map: P1 dof -> input vertex index
+        dofx = self.space.tabulate_dof_coordinates()[:, 0]
+        gidx = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)
+        # geometry nodes and P1 dofs coincide for a P1 mesh; match dofs to nodes per cell
+        gd = np.asarray(self.mesh.geometry.dofmap.array).reshape(-1, 2)
+        dd = np.asarray(self.space.dofmap.list.array).reshape(-1, 2)
+        self._dof_to_input = np.empty(len(dofx), dtype=np.int64)
+        self._dof_to_input[dd.ravel()] = gidx[gd.ravel()]
+        self._functions: dict[str, _fem.Function] = {}
+
+    def write(self, name: str, values_at_input_vertices: np.ndarray, t: float) -> None:
+        f = self._functions.get(name)
+        if f is None:
+            f = _fem.Function(self.space)
+            f.name = name
+            self._functions[name] = f
+        f.x.array[:] = values_at_input_vertices[self._dof_to_input]
+        self._file.write_function(f, t)
+
+    def close(self) -> None:
+        self._file.close()

@@ -1,0 +1,47 @@
+"""Errors of a gathered finite-element field against a reference function of (x, t)."""
+from __future__ import annotations
+
+import numpy as np
+
+GAUSS_POINTS = 8
+
+
+def evaluate(node_x: np.ndarray, nodal: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points x and values of the per-cell Lagrange polynomials at reference points s ∈ [0, 1].
+
+    node_x, nodal: (ncells, k) sorted node coordinates and values (k = 1: constant on the cell,
+    then node_x holds the cell's two vertices).
+    """
+    if nodal.shape[1] == 1:
+        xl, xr = node_x[:, :1], node_x[:, -1:]
+        x = xl + (xr - xl) * s[None, :]
+        return x, np.repeat(nodal, len(s), axis=1)
+    xl, xr = node_x[:, :1], node_x[:, -1:]
+    x = xl + (xr - xl) * s[None, :]
+    vals = np.zeros_like(x)
+    k = nodal.shape[1]
+    for j in range(k):
+        basis = np.ones_like(x)
+        for m in range(k):
+            if m != j:
+                basis *= (x - node_x[:, m:m + 1]) / (node_x[:, j:j + 1] - node_x[:, m:m + 1])
+        vals += nodal[:, j:j + 1] * basis
+    return x, vals
+
+
+def l1_error(vertex_x: np.ndarray, node_x: np.ndarray, nodal: np.ndarray, exact) -> tuple[float, float, float]:
+    """(∫|u_h − u| dx, ∫|u| dx, max |u_h − u| at the quadrature points) by Gauss quadrature per cell."""
+    g, w = np.polynomial.legendre.leggauss(GAUSS_POINTS)
+    s, w = 0.5 * (g + 1.0), 0.5 * w
+    nx = vertex_x if nodal.shape[1] == 1 else node_x
+    x, uh = evaluate(nx, nodal, s)
+    u = exact(x.ravel()).reshape(x.shape)
+    jac = (vertex_x[:, 1] - vertex_x[:, 0])[:, None]
+    err = np.abs(uh - u)
+    return float(np.sum(err * w * jac)), float(np.sum(np.abs(u) * w * jac)), float(err.max())
+
+
+def floored_relative(errors: list[float], norms: list[float], floor: float = 0.05) -> list[float]:
+    """err / max(norm, floor · max norm): each frame against its own size, floored."""
+    top = max(norms) if norms else 0.0
+    return [e / max(n, floor * top) if max(n, floor * top) > 0 else 0.0 for e, n in zip(errors, norms)]

@@ -1,0 +1,138 @@
+"""Spaces, unknowns and compiled forms of one scheme on one mesh.
+
+A scene builds exactly one `Discretisation`: the mixed space (h̃, R), the forms
+its time stepper needs (explicit: the right-hand side and the mass matrix;
+implicit: the residual and its Jacobian), and nothing else.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import ufl
+from mpi4py import MPI
+
+from . import compat, forms
+from .model import OpenCell
+
+log = logging.getLogger(__name__)
+
+H_TILDE, R_FIELD = 0, 1
+FIELD_NAMES = {H_TILDE: "h_tilde", R_FIELD: "R"}
+EXPLICIT_TS = {"ssp": 2.0, "euler": 1.0}  # SSP coefficient of each explicit method
+
+
+@dataclass(frozen=True)
+class Scheme:
+    """How the equations are discretised and stepped."""
+
+    family: str = "dg"      # "dg" (upwind) or "supg" (continuous Galerkin)
+    degree: int = 1
+    ts: str = "ssp"         # PETSc TS type: explicit "ssp"/"euler", or implicit "cn", "beuler", "theta", "bdf", ...
+    cfl: float = 0.5        # Δt · max speed / h_min
+    limiter: bool = True    # mass-conserving positivity device for R
+
+    @property
+    def explicit(self) -> bool:
+        return self.ts in EXPLICIT_TS
+
+    def cfl_limit(self) -> float | None:
+        """Linear-stability CFL bound of an explicit DG-p scheme, None if implicit."""
+        if not self.explicit:
+            return None
+        return EXPLICIT_TS[self.ts] / (2 * self.degree + 1)
+
+    @property
+    def label(self) -> str:
+        return f"{self.family.upper()}-P{self.degree}"
+
+
+class Discretisation:
+    """The mixed FE space of (h̃, R) and the forms of one scheme."""
+
+    def __init__(self, cell: OpenCell, mesh, scheme: Scheme, timer: dict):
+        self.cell, self.mesh, self.scheme, self.timer = cell, mesh, scheme, timer
+        family = "DG" if scheme.family == "dg" else "CG"
+        self.W = compat.mixed_space(mesh, family, scheme.degree)
+        self.u = compat.function(self.W, "u")
+        self.n_owned = compat.owned_size(self.W)
+        self.ncells = compat.owned_cells(mesh)
+        self.h_min = self._h_min()
+        self.dt = compat.constant(mesh, 1.0)
+        self.shift = compat.constant(mesh, 1.0)
+        self.sub = {i: compat.sub_space(self.W, i) for i in (H_TILDE, R_FIELD)}
+        self.R_dofs = self.sub[R_FIELD][1][self.sub[R_FIELD][1] < self.n_owned]
+        self.h_dofs = self.sub[H_TILDE][1][self.sub[H_TILDE][1] < self.n_owned]
+        outflow = compat.locate_dofs(self.W, R_FIELD, lambda x: np.isclose(x[0], 0.0))
+        self.outflow_dof = outflow[outflow < self.n_owned]  # empty except on one rank
+        self.bcs = []
+        if scheme.family == "supg":
+            L = cell.L
+            self.bcs = [compat.dirichlet_zero(self.W, H_TILDE, lambda x: np.isclose(x[0], 0.0)),
+                        compat.dirichlet_zero(self.W, R_FIELD, lambda x: np.isclose(x[0], L))]
+        w = ufl.TestFunction(self.W)
+        # ∫φ_j dx of every owned dof: exact integrals and cell means of both fields
+        self.weights = self._vector_array((ufl.split(w)[H_TILDE] + ufl.split(w)[R_FIELD]) * ufl.dx)
+        self._build_forms(w)
+
+    # -- geometry -----------------------------------------------------------------
+    def _h_min(self) -> float:
+        xv = compat.cell_vertex_x(self.mesh, self.ncells)
+        local = float(np.min(xv[:, 1] - xv[:, 0])) if len(xv) else np.inf
+        return self.mesh.comm.allreduce(local, op=MPI.MIN)
+
+    # -- forms --------------------------------------------------------------------
+    def _build_forms(self, w) -> None:
+        model, s = self.cell.model, self.scheme
+        if s.family == "dg" and s.explicit:
+            self.rhs_form = compat.compile_form(-forms.dg_residual(model, self.u, None, w, self.mesh), self.timer)
+            trial = ufl.TrialFunction(self.W)
+            self.mass_form = compat.compile_form(forms.mass_form(trial, w), self.timer)
+            return
+        self.u_dot = compat.function(self.W, "u_dot")
+        if s.family == "dg":
+            F = forms.dg_residual(model, self.u, self.u_dot, w, self.mesh)
+        else:
+            F = forms.supg_residual(model, self.u, self.u_dot, w, self.mesh, self.dt, s.degree)
+        self.residual_form = compat.compile_form(F, self.timer)
+        self.jacobian_form = compat.compile_form(forms.jacobian(F, self.u, self.u_dot, self.shift), self.timer)
+
+    def _vector_array(self, linear_form) -> np.ndarray:
+        compiled = compat.compile_form(linear_form, self.timer)
+        b = compat.create_vector(compiled)
+        compat.assemble_vector_into(b, compiled)
+        return b.getArray(readonly=True)[: self.n_owned].copy()
+
+    # -- state --------------------------------------------------------------------
+    def set_initial(self, R0: float = 0.0) -> None:
+        """h̃(x, 0) = ηx and R(x, 0) = R0, field by field through the collapsed sub-spaces."""
+        initial = {H_TILDE: lambda x: self.cell.model.h_tilde_initial(x[0]),
+                   R_FIELD: lambda x: np.full(x.shape[1], R0)}
+        for i, expr in initial.items():
+            V, dofs = self.sub[i]
+            f = compat.function(V)
+            compat.interpolate(f, expr)
+            self.u.x.array[dofs] = f.x.array
+        compat.scatter_forward(self.u)
+
+    def R_values(self, owned_array: np.ndarray) -> np.ndarray:
+        return owned_array[self.R_dofs]
+
+    def max_speed(self, owned_array: np.ndarray) -> float:
+        R = self.R_values(owned_array)
+        local = float(np.max(self.cell.model.speed(R))) if len(R) else 0.0
+        vmax = self.mesh.comm.allreduce(local, op=MPI.MAX)
+        return max(vmax, self.cell.model.exchange.max_rate())
+
+    def outflow_rate_local(self, owned_array: np.ndarray) -> float:
+        """Q(R(0)) on the rank that owns the outflow dof, 0 elsewhere."""
+        if len(self.outflow_dof) == 0:
+            return 0.0
+        return float(self.cell.model.flux(owned_array[self.outflow_dof[0]]))
+
+    def integrals(self, owned_array: np.ndarray) -> tuple[float, float]:
+        """(∫h̃ dx, ∫R dx) of a state, exact for Lagrange elements."""
+        loc = np.array([np.dot(self.weights[self.h_dofs], owned_array[self.h_dofs]),
+                        np.dot(self.weights[self.R_dofs], owned_array[self.R_dofs])])
+        return tuple(self.mesh.comm.allreduce(loc, op=MPI.SUM))

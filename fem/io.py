@@ -1,0 +1,147 @@
+"""Outputs of a run: gathered fields, XDMF written faithfully, CSV, JSON, and safe folders.
+
+DOLFINx 0.5.2's XDMF writer averages a DG field to the mesh vertices.  Here
+every field is gathered to rank 0 as a *canonical piecewise polynomial* (cells
+sorted by position, nodes sorted inside each cell) and written as a P1 field on
+a discontinuous output mesh: each cell of degree p becomes p sub-cells with
+their own vertices, so jumps between cells survive and the written values are
+the finite-element nodal values exactly.  The same file results on any number
+of ranks.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from . import compat
+
+
+class CanonicalLayout:
+    """How to turn one field of a distributed state into sorted cells on rank 0."""
+
+    def __init__(self, disc, field_index: int):
+        V, to_W = disc.sub[field_index]
+        cd = compat.cell_dofs(V, disc.ncells)
+        xd = compat.dof_x(V)[cd]
+        order = np.argsort(xd, axis=1)
+        self.cell_W = to_W[np.take_along_axis(cd, order, axis=1)]     # (ncells, k) W dofs, by x
+        self.node_x = np.take_along_axis(xd, order, axis=1)
+        self.vertex_x = compat.cell_vertex_x(disc.mesh, disc.ncells)
+        self.comm = disc.mesh.comm
+        self.degree = disc.scheme.degree
+        g = self.comm.gather((self.vertex_x, self.node_x), root=0)
+        if self.comm.rank == 0:
+            vx = np.concatenate([a for a, _ in g])
+            nx = np.concatenate([b for _, b in g])
+            self.sort = np.argsort(vx[:, 0])
+            self.vertex_x_all, self.node_x_all = vx[self.sort], nx[self.sort]
+
+    def gather(self, full_array: np.ndarray) -> np.ndarray | None:
+        """(ncells_global, k) nodal values sorted by x on rank 0; None elsewhere."""
+        g = self.comm.gather(full_array[self.cell_W], root=0)
+        if self.comm.rank != 0:
+            return None
+        return np.concatenate(g)[self.sort]
+
+    def output_mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """Vertices (2 per sub-cell) and cells of the discontinuous output mesh."""
+        sub = self._subcell_ends(self.vertex_x_all, self.node_x_all)
+        x = sub.reshape(-1)
+        cells = np.arange(len(x)).reshape(-1, 2)
+        return x, cells
+
+    def output_values(self, nodal: np.ndarray) -> np.ndarray:
+        return self._subcell_ends(None, nodal).reshape(-1)
+
+    def _subcell_ends(self, vertex_x, nodal) -> np.ndarray:
+        if self.degree == 0:
+            if vertex_x is not None:
+                return vertex_x
+            return np.repeat(nodal, 2, axis=1)
+        return np.stack([nodal[:, :-1], nodal[:, 1:]], axis=2).reshape(nodal.shape[0], -1)
+
+
+class FieldWriter:
+    """fields.xdmf (+ .h5): a time series of `R` and `h_tilde`, written by rank 0."""
+
+    def __init__(self, path: Path, layouts: dict[str, CanonicalLayout]):
+        self.layouts = layouts
+        self.comm = next(iter(layouts.values())).comm
+        self.xdmf = None
+        if self.comm.rank == 0:
+            x, cells = next(iter(layouts.values())).output_mesh()
+            self.xdmf = compat.SerialXDMF(str(path), x, cells)
+
+    def write(self, gathered: dict[str, np.ndarray | None], t: float) -> None:
+        if self.comm.rank != 0:
+            return
+        for name, nodal in gathered.items():
+            self.xdmf.write(name, self.layouts[name].output_values(nodal), t)
+
+    def close(self) -> None:
+        if self.xdmf is not None:
+            self.xdmf.close()
+            self.xdmf = None
+
+
+def write_outflow_csv(path: Path, t, q) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "Q0"])
+        for a, b in zip(t, q):
+            w.writerow([repr(float(a)), repr(float(b))])
+
+
+def write_json(path: Path, data: dict) -> None:
+    path.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+class OutputFolder:
+    """Writes into a temporary folder beside `target`; renames it into place on success.
+
+    An existing target is refused unless overwrite=True, and even then it is only
+    replaced once the new run has finished: a failed run loses nothing.
+    Only rank 0 touches the file system; the path is broadcast.
+    """
+
+    def __init__(self, target: Path, comm, overwrite: bool = False):
+        from .scene import SceneError
+
+        self.target, self.comm, self.overwrite = Path(target), comm, overwrite
+        err, tmp = None, None
+        if comm.rank == 0:
+            if self.target.exists() and not overwrite:
+                err = f"output folder {str(self.target)!r} exists; pass --overwrite to replace it"
+            else:
+                try:
+                    self.target.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=self.target.parent)
+                except OSError as exc:
+                    err = f"cannot create the output folder beside {str(self.target)!r}: {exc.strerror}"
+        err, tmp = comm.bcast((err, tmp), root=0)
+        if err:
+            raise SceneError(err)
+        self.path = Path(tmp)
+
+    def commit(self) -> Path:
+        if self.comm.rank == 0:
+            old = None
+            if self.target.exists():
+                old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
+                self.target.rename(old)
+            self.path.rename(self.target)
+            if old is not None:
+                shutil.rmtree(old)
+        self.comm.barrier()
+        return self.target
+
+    def discard(self) -> None:
+        if self.comm.rank == 0:
+            shutil.rmtree(self.path, ignore_errors=True)
+        self.comm.barrier()

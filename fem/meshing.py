@@ -1,0 +1,67 @@
+"""Interval meshes: uniform or geometrically graded from the scene, or a file read with meshio."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .scene import SceneError
+
+
+def graded_vertices(L: float, cells: int, grading: float = 1.0, refine_at: str = "top") -> np.ndarray:
+    """Vertices of [0, L] whose cell sizes grow geometrically by a total factor `grading`.
+
+    The smallest cells sit at x = L ("top"), x = 0 ("bottom") or at both ends ("both").
+    """
+    if grading == 1.0 or cells == 1:
+        return np.linspace(0.0, L, cells + 1)
+    if refine_at == "both":
+        left = cells // 2
+        a = graded_vertices(0.5 * L, left, grading, "bottom") if left else np.array([0.0])
+        b = graded_vertices(0.5 * L, cells - left, grading, "top") + 0.5 * L
+        return np.concatenate([a, b[1:]])
+    r = grading ** (1.0 / (cells - 1))
+    sizes = r ** np.arange(cells)          # growing with x: small cells at the bottom
+    if refine_at == "top":
+        sizes = sizes[::-1]
+    x = np.concatenate([[0.0], np.cumsum(sizes)])
+    return x * (L / x[-1])
+
+
+def read_vertices(path: Path, L: float) -> np.ndarray:
+    """Sorted vertex coordinates of a 1-D line mesh file (any format meshio reads)."""
+    import meshio
+
+    if not path.is_file():
+        raise SceneError(f"mesh file {str(path)!r} does not exist")
+    try:
+        m = meshio.read(path)
+    except Exception as exc:  # meshio raises many types for corrupt files
+        raise SceneError(f"mesh file {str(path)!r} cannot be read ({exc.__class__.__name__}: {exc})") from None
+    lines = [c.data for c in m.cells if c.type == "line"]
+    if not lines:
+        raise SceneError(f"mesh file {str(path)!r} has no line cells")
+    cells = np.concatenate(lines)
+    pts = np.asarray(m.points, dtype=float)
+    if pts.ndim != 2 or np.any(np.abs(pts[:, 1:]) > 0):
+        raise SceneError(f"mesh file {str(path)!r} is not a 1-D mesh on the x axis")
+    x = pts[:, 0]
+    used = np.unique(cells)
+    xs = np.sort(x[used])
+    if len(xs) != len(cells) + 1 or np.any(np.diff(xs) <= 0):
+        raise SceneError(f"mesh file {str(path)!r} is not a connected chain of non-degenerate intervals")
+    seg = np.sort(np.sort(x[cells], axis=1), axis=0)
+    if not np.allclose(np.sort(seg[:, 0]), xs[:-1]) or not np.allclose(np.sort(seg[:, 1]), xs[1:]):
+        raise SceneError(f"mesh file {str(path)!r} has overlapping or missing intervals")
+    if not (np.isclose(xs[0], 0.0) and np.isclose(xs[-1], L, rtol=1e-12)):
+        raise SceneError(f"mesh file {str(path)!r} spans [{xs[0]}, {xs[-1]}], not the cell [0, {L}]")
+    xs[0], xs[-1] = 0.0, L
+    return xs
+
+
+def scene_vertices(scene) -> np.ndarray:
+    path = scene.mesh_path()
+    if path is not None:
+        return read_vertices(path, scene.cell.L)
+    me = scene.mesh
+    return graded_vertices(scene.cell.L, me.cells, me.grading, me.refine_at)

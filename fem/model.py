@@ -1,0 +1,106 @@
+"""The physical model: flux, speed and exchange law -- the one source of truth.
+
+Units are those of the scene (the paper uses lengths in d and times in 1/Γ).
+Every function here is written with plain arithmetic, so the same code serves
+UFL expressions (the finite-element forms), NumPy arrays (the analytic module,
+the characteristics, the diagnostics) and Python floats.
+
+The saturated BCRE system of the seed paper, with h̃ = h − θ_n x:
+
+    ∂h̃/∂t = −E(R) ∂h̃/∂x                     (static phase, uphill wave)
+    ∂R/∂t = ∂Q(R)/∂x + E(R) ∂h̃/∂x           (rolling phase, downhill flux Q)
+
+with the flux Q(R) = ∫₀^R v(z) dz and the characteristic speed v(R) = Q'(R).
+E(R) is the exchange speed: v_uh for the saturated law.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class LinearVelocity:
+    """Linear velocity profile v(R) = Γ(R + d) (seed Eq. vdefinitif)."""
+
+    gamma: float
+    d: float
+
+    def speed(self, R):
+        """Characteristic speed v(R) = Q'(R)."""
+        return self.gamma * (R + self.d)
+
+    def flux(self, R):
+        """Downhill flux Q(R) = Γ(R²/2 + dR) (seed Eq. loss)."""
+        return self.gamma * (0.5 * R * R + self.d * R)
+
+    def flux_inverse(self, q):
+        """R such that Q(R) = q, for q ≥ 0 (NumPy or float)."""
+        import numpy as np
+
+        return -self.d + np.sqrt(self.d * self.d + 2.0 * q / self.gamma)
+
+
+@dataclass(frozen=True)
+class SaturatedExchange:
+    """Saturated exchange (seed Eq. BcrehSature): ∂h/∂t = v_uh(θ_n − θ)."""
+
+    v_uh: float
+
+    def rate(self, R):
+        """Exchange speed E(R); constant for the saturated law."""
+        return self.v_uh
+
+    def max_rate(self) -> float:
+        return self.v_uh
+
+
+@dataclass(frozen=True)
+class Model:
+    """A velocity law, an exchange law and the initial excess slope η = θ_max − θ_n."""
+
+    velocity: LinearVelocity
+    exchange: SaturatedExchange
+    eta: float
+
+    def flux(self, R):
+        return self.velocity.flux(R)
+
+    def speed(self, R):
+        return self.velocity.speed(R)
+
+    def exchange_rate(self, R):
+        return self.exchange.rate(R)
+
+    def h_tilde_initial(self, x):
+        """Initial reduced profile h̃(x, 0) = ηx (seed Eq. condinith)."""
+        return self.eta * x
+
+
+@dataclass(frozen=True)
+class OpenCell:
+    """The paper's open cell: a model on 0 ≤ x ≤ L, fed by nothing at x = L."""
+
+    model: Model
+    L: float
+
+    @property
+    def d(self) -> float:
+        return self.model.velocity.d
+
+    @property
+    def gamma(self) -> float:
+        return self.model.velocity.gamma
+
+    @property
+    def v_uh(self) -> float:
+        return self.model.exchange.v_uh
+
+    @property
+    def eta(self) -> float:
+        return self.model.eta
+
+
+def paper_cell(d: float = 1.0, gamma: float = 1.0, v_uh: float = 3.0,
+               eta: float = 0.1, L: float = 1000.0) -> OpenCell:
+    """The seed paper's case (v_uh = 3Γd, η = 0.1, L = 1000d) by default."""
+    return OpenCell(Model(LinearVelocity(gamma, d), SaturatedExchange(v_uh), eta), L)

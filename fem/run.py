@@ -1,0 +1,161 @@
+"""One run of a scene: build what it needs, step it, compare with the analytic stages, write outputs."""
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from . import analytic, compat, diagnostics, io, meshing
+from .discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
+from .scene import Scene
+from .stepper import TimeStepper
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunResult:
+    """What a script gets back from `fem.run`: the summary and the gathered frames (rank 0)."""
+
+    scene: Scene
+    summary: dict
+    times: list
+    out_dir: Path | None = None
+    frames: dict = field(default_factory=dict)      # name -> [(ncells, k) nodal values] per time
+    vertex_x: np.ndarray | None = None               # (ncells, 2)
+    node_x: np.ndarray | None = None                 # (ncells, k)
+    outflow_t: np.ndarray | None = None
+    outflow_Q0: np.ndarray | None = None
+
+
+class Progress:
+    """A one-line progress bar on stderr, from rank 0, at most every 0.5 s."""
+
+    def __init__(self, t_final: float, comm, enabled: bool = True):
+        self.t_final, self.enabled = t_final, enabled and comm.rank == 0
+        self.last, self.start = 0.0, time.perf_counter()
+
+    def __call__(self, t: float) -> None:
+        now = time.perf_counter()
+        if not self.enabled or now - self.last < 0.5:
+            return
+        self.last = now
+        f = min(1.0, t / self.t_final)
+        bar = "#" * int(30 * f)
+        sys.stderr.write(f"\r[{bar:<30}] {100 * f:5.1f}%  t = {t:9.3f}  {now - self.start:6.1f} s")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\r" + " " * 72 + "\r")
+            sys.stderr.flush()
+
+
+def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
+        progress: bool = False, comm=MPI.COMM_WORLD) -> RunResult:
+    """Run a scene; with `out`, write fields.xdmf, outflow.csv, summary.json and report.png there."""
+    t_start = time.perf_counter()
+    timer: dict = {}
+    cell = scene.open_cell()
+    events = analytic.events(cell)
+    times = scene.output_times()
+    folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
+    writer = None
+    try:
+        mesh = compat.interval_mesh(comm, meshing.scene_vertices(scene) if comm.rank == 0 else None)
+        disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer)
+        disc.set_initial(scene.cell.R0)
+        bar = Progress(times[-1], comm, progress)
+        stepper = TimeStepper(disc, progress=bar)
+        layouts = {FIELD_NAMES[i]: io.CanonicalLayout(disc, i) for i in (H_TILDE, R_FIELD)}
+        if folder is not None and scene.output.fields:
+            writer = io.FieldWriter(folder.path / "fields.xdmf", layouts)
+        integral0 = sum(disc.integrals(stepper.state()))
+        result = RunResult(scene, {}, times, frames={n: [] for n in layouts})
+        solve = 0.0
+        for t in times:
+            t0 = time.perf_counter()
+            stepper.advance_to(t)
+            solve += time.perf_counter() - t0
+            stepper.state()
+            gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
+            if writer is not None:
+                writer.write(gathered, t)
+            if comm.rank == 0:
+                for n, g in gathered.items():
+                    result.frames[n].append(g)
+            log.debug("t = %.6g reached after %d steps", t, stepper.steps)
+        bar.done()
+        final = stepper.state()
+        mass_err = (sum(disc.integrals(final)) + stepper.outflow_integral() - integral0) / integral0
+        if writer is not None:
+            writer.close()
+            writer = None
+        rec = stepper.record
+        summary = None
+        if comm.rank == 0:
+            lay = layouts["R"]
+            result.vertex_x, result.node_x = lay.vertex_x_all, lay.node_x_all
+            result.outflow_t, result.outflow_Q0 = np.asarray(rec.t), np.asarray(rec.Q0)
+            summary = _summary(scene, cell, events, result, rec, stepper, disc, mass_err,
+                               {"jit": timer.get("jit", 0.0), "solve": solve,
+                                "total": time.perf_counter() - t_start})
+        result.summary = comm.bcast(summary, root=0)
+        if folder is not None:
+            if comm.rank == 0:
+                io.write_outflow_csv(folder.path / "outflow.csv", rec.t, rec.Q0)
+                io.write_json(folder.path / "summary.json", result.summary)
+                from .report import plot_run
+
+                plot_run(result, cell, folder.path / "report.png")
+            result.out_dir = folder.commit()
+        return result
+    except BaseException:
+        if writer is not None:
+            writer.close()
+        if folder is not None:
+            folder.discard()
+        raise
+
+
+def _summary(scene, cell, events, result, rec, stepper, disc, mass_err, wall) -> dict:
+    """summary.json: analytic events, measured figures, per-frame errors, timings."""
+    errs, norms, stages, linf = {"R": [], "h_tilde": []}, {"R": [], "h_tilde": []}, [], []
+    exact = {"R": analytic.R_closed, "h_tilde": analytic.h_tilde}
+    for k, t in enumerate(result.times):
+        stages.append(analytic.stage(cell, t))
+        for name in ("R", "h_tilde"):
+            e, n, emax = diagnostics.l1_error(result.vertex_x, result.node_x, result.frames[name][k],
+                                              lambda x, f=exact[name], t=t: f(cell, x, t))
+            errs[name].append(e)
+            norms[name].append(n)
+            if name == "R":
+                linf.append(emax)
+    rel = {n: diagnostics.floored_relative(errs[n], norms[n]) for n in errs}
+    q = np.asarray(rec.Q0)
+    frames = [{"t": t, "stage": s, "rel_l1_R": rel["R"][k], "rel_l1_h_tilde": rel["h_tilde"][k],
+               "l1_R": errs["R"][k], "l1_h_tilde": errs["h_tilde"][k], "linf_R": linf[k]}
+              for k, (t, s) in enumerate(zip(result.times, stages))]
+    return {
+        "scene": scene.name,
+        "scheme": scene.scheme.family, "degree": scene.scheme.degree, "ts": scene.scheme.ts,
+        "cfl": scene.scheme.cfl, "cells": int(len(result.vertex_x)),
+        "dofs": int(disc.W.dofmap.index_map.size_global * disc.W.dofmap.index_map_bs),
+        "ranks": disc.mesh.comm.size,
+        "steps": stepper.steps,
+        "analytic": {k: float(v) for k, v in events.items()},
+        "measured": {
+            "R_max": rec.R_max, "t_R_max": rec.t_R_max,
+            "t_Qmax": float(np.asarray(rec.t)[int(np.argmax(q))]) if len(q) else None,
+            "Q_max": float(q.max()) if len(q) else None,
+            "mass_balance": mass_err, "outflow_integral": stepper.outflow_method,
+            "R_min": rec.R_min, "cfl_max": rec.cfl_max, "limited_cells": rec.limited_cells,
+        },
+        "errors": frames,
+        "wall_s": wall,
+    }

@@ -1,0 +1,281 @@
+"""Scene files: a validated TOML description of one run.
+
+A scene has five sections; every key is optional and takes the default shown::
+
+    [model]                 # the physics (fem.model)
+    exchange = "saturated"  # exchange law
+    velocity = "linear"     # v(R) = Γ(R + d)
+    d = 1.0                 # grain size
+    gamma = 1.0             # shear rate Γ
+    v_uh = 3.0              # uphill wave speed
+    eta = 0.1               # θ_max − θ_n (rad)
+
+    [cell]
+    L = 1000.0              # cell length
+    R0 = 0.0                # initial rolling layer R(x, 0)
+
+    [mesh]                  # either a uniform/graded interval ...
+    cells = 1000
+    grading = 1.0           # largest/smallest cell size (geometric), 1 = uniform
+    refine_at = "top"       # where the small cells go: "top" (x = L), "bottom" or "both"
+    # file = "meshes/graded_top.msh"   ... or a mesh file read with meshio
+
+    [scheme]
+    family = "dg"           # "dg" (upwind DG) or "supg" (continuous Galerkin + SUPG)
+    degree = 1              # DG: 0, 1, 2; SUPG: 1, 2
+    ts = "ssp"              # explicit "ssp" | "euler" (DG only), implicit "cn" | "beuler" | "theta" | "bdf" | ...
+    cfl = 0.3               # Δt · max speed / smallest cell
+    limiter = true          # mass-conserving positivity limiter for R
+
+    [output]
+    times = ["t1", "t2"]    # numbers, or expressions of t1, t_exit, t2, t_end
+    fields = true           # write fields.xdmf
+
+Unknown keys, wrong types and non-physical values raise `SceneError` with one
+line saying what is wrong.
+"""
+from __future__ import annotations
+
+import ast
+import math
+import operator
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from .discretisation import EXPLICIT_TS, Scheme
+
+IMPLICIT_TS = ("cn", "beuler", "theta", "bdf", "arkimex", "rosw", "alpha", "glle")
+
+
+class SceneError(ValueError):
+    """A scene that cannot be run, with a one-line reason."""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    exchange: str = "saturated"
+    velocity: str = "linear"
+    d: float = 1.0
+    gamma: float = 1.0
+    v_uh: float = 3.0
+    eta: float = 0.1
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    L: float = 1000.0
+    R0: float = 0.0
+
+
+@dataclass(frozen=True)
+class MeshSpec:
+    cells: int = 1000
+    grading: float = 1.0
+    refine_at: str = "top"
+    file: str | None = None
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    times: tuple = ("t1", "t2")
+    fields: bool = True
+
+
+@dataclass(frozen=True)
+class Scene:
+    model: ModelSpec = field(default_factory=ModelSpec)
+    cell: CellSpec = field(default_factory=CellSpec)
+    mesh: MeshSpec = field(default_factory=MeshSpec)
+    scheme: Scheme = field(default_factory=Scheme)
+    output: OutputSpec = field(default_factory=OutputSpec)
+    name: str = "scene"
+    base_dir: str = "."
+
+    def open_cell(self):
+        from .model import paper_cell
+
+        m = self.model
+        return paper_cell(d=m.d, gamma=m.gamma, v_uh=m.v_uh, eta=m.eta, L=self.cell.L)
+
+    def events(self) -> dict:
+        from . import analytic
+
+        return analytic.events(self.open_cell())
+
+    def output_times(self) -> list[float]:
+        ev = self.events()
+        times = [evaluate_time(t, ev) for t in self.output.times]
+        if any(t < 0 for t in times):
+            raise SceneError(f"output.times must be ≥ 0, got {times}")
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise SceneError(f"output.times must be strictly increasing, got {[round(t, 6) for t in times]}")
+        return times
+
+    def mesh_path(self) -> Path | None:
+        if self.mesh.file is None:
+            return None
+        p = Path(self.mesh.file)
+        return p if p.is_absolute() else Path(self.base_dir) / p
+
+
+SECTIONS = {"model": ModelSpec, "cell": CellSpec, "mesh": MeshSpec, "scheme": Scheme, "output": OutputSpec}
+_TYPES = {"float": (int, float), "int": (int,), "str": (str,), "bool": (bool,), "tuple": (list, tuple),
+          "str | None": (str,)}
+
+
+def _typed(section: str, key: str, value, annotation: str):
+    expected = _TYPES[annotation]
+    if isinstance(value, bool) and annotation in ("float", "int"):
+        raise SceneError(f"{section}.{key} must be a number, got {value!r}")
+    if not isinstance(value, expected):
+        raise SceneError(f"{section}.{key} must be of type {annotation}, got {type(value).__name__} {value!r}")
+    if annotation == "float":
+        value = float(value)
+        if not math.isfinite(value):
+            raise SceneError(f"{section}.{key} must be finite, got {value}")
+    if annotation == "tuple":
+        value = tuple(value)
+    return value
+
+
+def from_dict(data: dict, name: str = "scene", base_dir: str = ".") -> Scene:
+    """Build and validate a Scene from parsed TOML."""
+    unknown = set(data) - set(SECTIONS)
+    if unknown:
+        raise SceneError(f"unknown section(s) {sorted(unknown)}; allowed: {sorted(SECTIONS)}")
+    parts = {}
+    for section, cls in SECTIONS.items():
+        raw = data.get(section, {})
+        if not isinstance(raw, dict):
+            raise SceneError(f"[{section}] must be a table")
+        fields_ = {f.name: f for f in cls.__dataclass_fields__.values()}
+        bad = set(raw) - set(fields_)
+        if bad:
+            raise SceneError(f"unknown key(s) {sorted(bad)} in [{section}]; allowed: {sorted(fields_)}")
+        kwargs = {k: _typed(section, k, v, fields_[k].type) for k, v in raw.items()}
+        parts[section] = cls(**kwargs)
+    scene = Scene(**parts, name=name, base_dir=base_dir)
+    validate(scene)
+    return scene
+
+
+def validate(scene: Scene) -> None:
+    m, c, me, s, o = scene.model, scene.cell, scene.mesh, scene.scheme, scene.output
+    if m.exchange != "saturated":
+        raise SceneError(f"model.exchange {m.exchange!r} is not available; use 'saturated'")
+    if m.velocity != "linear":
+        raise SceneError(f"model.velocity {m.velocity!r} is not available; use 'linear'")
+    for key in ("d", "gamma", "v_uh"):
+        if getattr(m, key) <= 0:
+            raise SceneError(f"model.{key} must be > 0, got {getattr(m, key)}")
+    if not 0 < m.eta < math.pi / 2:
+        raise SceneError(f"model.eta must lie in (0, π/2), got {m.eta}")
+    if c.L <= 0:
+        raise SceneError(f"cell.L must be > 0, got {c.L}")
+    if c.R0 < 0:
+        raise SceneError(f"cell.R0 must be ≥ 0, got {c.R0}")
+    if c.R0 != 0:
+        raise SceneError("cell.R0 > 0 is not used by the saturated model's analytic stages; keep R0 = 0")
+    if me.file is None:
+        if me.cells < 1:
+            raise SceneError(f"mesh.cells must be ≥ 1, got {me.cells}")
+        if me.grading < 1:
+            raise SceneError(f"mesh.grading must be ≥ 1, got {me.grading}")
+        if me.refine_at not in ("top", "bottom", "both"):
+            raise SceneError(f"mesh.refine_at must be 'top', 'bottom' or 'both', got {me.refine_at!r}")
+    if s.family not in ("dg", "supg"):
+        raise SceneError(f"scheme.family must be 'dg' or 'supg', got {s.family!r}")
+    allowed = (0, 1, 2) if s.family == "dg" else (1, 2)
+    if s.degree not in allowed:
+        raise SceneError(f"scheme.degree {s.degree} is not available for {s.family}; use one of {allowed}")
+    if s.ts not in EXPLICIT_TS and s.ts not in IMPLICIT_TS:
+        raise SceneError(f"scheme.ts {s.ts!r} is unknown; use one of {sorted(EXPLICIT_TS) + list(IMPLICIT_TS)}")
+    if s.family == "supg" and s.explicit:
+        raise SceneError(f"SUPG needs an implicit TS (its mass matrix is not block-diagonal); got ts = {s.ts!r}")
+    if s.cfl <= 0:
+        raise SceneError(f"scheme.cfl must be > 0, got {s.cfl}")
+    limit = s.cfl_limit()
+    if limit is not None and s.cfl > limit:
+        raise SceneError(f"scheme.cfl = {s.cfl} exceeds the stability limit {limit:.4g} of explicit "
+                         f"{s.ts} with DG-P{s.degree}; lower it or use an implicit ts")
+    if not o.times:
+        raise SceneError("output.times is empty")
+    scene.output_times()
+
+
+def evaluate_time(expr, events: dict) -> float:
+    """A number, or an arithmetic expression of the event names (t1, t_exit, t2, t_end)."""
+    if isinstance(expr, bool):
+        raise SceneError(f"output time {expr!r} is not a number")
+    if isinstance(expr, (int, float)):
+        value = float(expr)
+    elif isinstance(expr, str):
+        try:
+            value = float(_eval(ast.parse(expr, mode="eval").body, events))
+        except SceneError:
+            raise
+        except (SyntaxError, TypeError, ZeroDivisionError) as exc:
+            raise SceneError(f"output time {expr!r} is not a valid expression ({exc.__class__.__name__})") from None
+    else:
+        raise SceneError(f"output time {expr!r} must be a number or a string")
+    if not math.isfinite(value):
+        raise SceneError(f"output time {expr!r} is not finite")
+    return value
+
+
+_OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
+
+
+def _eval(node, names):
+    if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
+        return node.value
+    if isinstance(node, ast.Name):
+        if node.id not in names:
+            raise SceneError(f"unknown name {node.id!r} in an output time; known: {sorted(names)}")
+        return names[node.id]
+    if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
+        return _OPS[type(node.op)](_eval(node.left, names), _eval(node.right, names))
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        return -_eval(node.operand, names)
+    raise SceneError("output times allow numbers, event names, + - * / and parentheses only")
+
+
+def load(path: str | Path, overrides: list[str] = ()) -> Scene:
+    """Read a scene file and apply `section.key=value` overrides (TOML values)."""
+    p = Path(path)
+    if not p.is_file():
+        raise SceneError(f"scene file {str(p)!r} does not exist")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{p}: malformed TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"{p}: not a text file") from None
+    if not data:
+        raise SceneError(f"{p}: the scene file is empty")
+    for item in overrides:
+        apply_override(data, item)
+    return from_dict(data, name=p.stem, base_dir=str(p.parent))
+
+
+def apply_override(data: dict, item: str) -> None:
+    key, sep, raw = item.partition("=")
+    section, dot, name = key.strip().partition(".")
+    if not sep or not dot or not name:
+        raise SceneError(f"--set expects section.key=value, got {item!r}")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    data.setdefault(section, {})
+    if not isinstance(data[section], dict):
+        raise SceneError(f"[{section}] must be a table")
+    data[section][name] = value
+
+
+def with_scheme(scene: Scene, **changes) -> Scene:
+    """A copy of the scene with scheme fields changed (validated)."""
+    new = replace(scene, scheme=replace(scene.scheme, **changes))
+    validate(new)
+    return new

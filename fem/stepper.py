@@ -1,0 +1,361 @@
+"""PETSc time stepping (petsc4py TS) of a `Discretisation`.
+
+* Explicit DG (TS "ssp", SSP Runge–Kutta): u̇ = M⁻¹ b(u), with the block-diagonal
+  mass matrix inverted cell by cell once, and one MatMult per stage.  The state
+  vector carries one extra entry, the cumulative outflow ∫Q(R(0,t))dt, integrated
+  by the very same Runge–Kutta stages, so the mass balance closes to round-off.
+* Implicit (TS "cn", "beuler", "theta", "bdf", ...): IFunction F(u, u̇) and its
+  Jacobian from ufl.derivative, Newton (SNES) with PETSc's own LU.  The outflow
+  integral is a TS quadrature (exact for the θ family; for other types a
+  trapezoid of the per-step values, which the summary says).
+* Δt follows a CFL number against the maximal characteristic speed, reset after
+  every step (a post-step control), and lands exactly on every output time.
+* PETSc options (`-ts_type`, `-snes_monitor`, ...) reach the solvers.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import compat
+from .discretisation import R_FIELD, Discretisation
+
+log = logging.getLogger(__name__)
+
+QUADRATURE_TS = {"theta", "cn", "beuler"}
+
+
+class SolverError(RuntimeError):
+    """The time integration failed; the message says where and why."""
+
+
+@dataclass
+class StepRecord:
+    """What the post-step control keeps for the outputs and the diagnostics."""
+
+    t: list = field(default_factory=list)
+    Q0: list = field(default_factory=list)
+    dt: list = field(default_factory=list)
+    R_max: float = 0.0
+    t_R_max: float = 0.0
+    R_min: float = 0.0
+    cfl_max: float = 0.0
+    limited_cells: int = 0
+
+
+def _block_inverse_mass(disc: Discretisation) -> PETSc.Mat:
+    """M⁻¹ of a DG mass matrix, inverted cell block by cell block."""
+    M = compat.assemble_matrix(disc.mass_form)
+    offset = compat.global_offset(disc.W)
+    dofs = compat.cell_dofs(disc.W, disc.ncells)             # (ncells, k) local, all owned for DG
+    ncell, k = dofs.shape
+    cell_of = np.empty(disc.n_owned, dtype=np.int64)
+    pos = np.empty(disc.n_owned, dtype=np.int64)
+    cell_of[dofs.ravel()] = np.repeat(np.arange(ncell), k)
+    pos[dofs.ravel()] = np.tile(np.arange(k), ncell)
+    indptr, indices, data = M.getValuesCSR()
+    rows = np.repeat(np.arange(disc.n_owned), np.diff(indptr))
+    cols = indices - offset
+    blocks = np.zeros((ncell, k, k))
+    blocks[cell_of[rows], pos[rows], pos[cols]] = data
+    inv = np.linalg.inv(blocks)
+    # CSR of the block-diagonal inverse, rows in local order
+    row_cell, row_pos = cell_of[np.arange(disc.n_owned)], pos[np.arange(disc.n_owned)]
+    csr_cols = (dofs[row_cell] + offset).astype(PETSc.IntType)            # (n, k)
+    csr_vals = inv[row_cell, row_pos, :]                                    # (n, k)
+    nglob = disc.W.dofmap.index_map.size_global * disc.W.dofmap.index_map_bs
+    Minv = PETSc.Mat().createAIJ(size=((disc.n_owned, nglob), (disc.n_owned, nglob)),
+                                 csr=(np.arange(0, k * disc.n_owned + 1, k, dtype=PETSc.IntType),
+                                      csr_cols.ravel(), csr_vals.ravel()), comm=disc.mesh.comm)
+    Minv.assemble()
+    M.destroy()
+    return Minv
+
+
+class PositivityLimiter:
+    """Keeps R ≥ 0 without changing the mass.
+
+    DG: the Zhang–Shu scaling limiter, R ← R̄ + θ(R − R̄) in each cell with
+    θ = min(1, R̄/(R̄ − min R)), which keeps every cell mean R̄ (and so the mass)
+    exactly.  For P2 the minimum includes the parabola's interior extremum.
+    CG: negative nodal values are set to 0 and the positive ones rescaled so that
+    ∫R dx is unchanged (a global, exactly conservative redistribution).
+    Cells whose own mean is negative cannot be fixed locally; they are counted.
+    """
+
+    def __init__(self, disc: Discretisation):
+        self.disc = disc
+        self.dg = disc.scheme.family == "dg"
+        VR, mR = disc.sub[R_FIELD]
+        if self.dg:
+            cd = compat.cell_dofs(VR, disc.ncells)
+            xw = compat.dof_x(VR)
+            order = np.argsort(xw[cd], axis=1)
+            self.cell_R = mR[np.take_along_axis(cd, order, axis=1)]   # W dofs sorted by x
+            wts = disc.weights[self.cell_R]
+            self.mean_w = wts / wts.sum(axis=1, keepdims=True)
+        self.negative_means = 0
+
+    def apply(self, a: np.ndarray) -> int:
+        """Limit the owned array in place; return the number of limited cells."""
+        if self.dg:
+            return self._apply_dg(a)
+        return self._apply_cg(a)
+
+    def _apply_dg(self, a: np.ndarray) -> int:
+        vals = a[self.cell_R]
+        vmin = vals.min(axis=1)
+        if vals.shape[1] == 3:  # P2 interior extremum of a + B s + C s² on s ∈ (0, 1)
+            A0, B, C = vals[:, 0], -3 * vals[:, 0] + 4 * vals[:, 1] - vals[:, 2], 2 * vals[:, 0] - 4 * vals[:, 1] + 2 * vals[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = np.where(C > 0, -B / (2 * C), -1.0)
+            inside = (s > 0) & (s < 1)
+            vmin = np.where(inside, np.minimum(vmin, A0 + B * s + C * s * s), vmin)
+        bad = vmin < 0.0
+        if not bad.any():
+            return 0
+        mean = np.sum(vals * self.mean_w, axis=1)
+        self.negative_means += int(np.count_nonzero(mean[bad] < 0.0))
+        fix = bad & (mean >= 0.0)
+        theta = mean[fix] / (mean[fix] - vmin[fix])
+        vals[fix] = mean[fix, None] + theta[:, None] * (vals[fix] - mean[fix, None])
+        a[self.cell_R[fix]] = vals[fix]
+        return int(np.count_nonzero(fix))
+
+    def _apply_cg(self, a: np.ndarray) -> int:
+        comm = self.disc.mesh.comm
+        idx = self.disc.R_dofs
+        R = a[idx]
+        w = self.disc.weights[idx]
+        neg = R < 0.0
+        nneg = comm.allreduce(int(np.count_nonzero(neg)), op=MPI.SUM)
+        if nneg == 0:
+            return 0
+        total = comm.allreduce(float(np.dot(w, R)), op=MPI.SUM)
+        pos_mass = comm.allreduce(float(np.dot(w[~neg], R[~neg])), op=MPI.SUM)
+        R[neg] = 0.0
+        if pos_mass > 0.0 and total >= 0.0:
+            R *= total / pos_mass
+        a[idx] = R
+        return nneg
+
+
+class TimeStepper:
+    """One petsc4py TS for a discretisation, advanced from output time to output time."""
+
+    def __init__(self, disc: Discretisation, progress=None):
+        self.disc = disc
+        self.scheme = disc.scheme
+        self.comm = disc.mesh.comm
+        self.record = StepRecord()
+        self.progress = progress
+        self.limiter = PositivityLimiter(disc) if self.scheme.limiter else None
+        self.failure: str | None = None
+        self.t_end_goal = 0.0
+        self.n = disc.n_owned
+        self.ts = PETSc.TS().create(comm=self.comm)
+        self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
+        if self.scheme.explicit:
+            self._setup_explicit()
+        else:
+            self._setup_implicit()
+        self.ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
+        self.ts.setMaxSteps(10**9)
+        self.ts.setTime(0.0)
+        self.ts.setPostStep(self._post_step)
+        self.ts.setFromOptions()
+        chosen = self.ts.getType()
+        if (chosen in ("ssp", "euler", "rk")) != self.scheme.explicit:
+            raise SolverError(f"PETSc option -ts_type {chosen} does not match the scene's scheme.ts = "
+                              f"{self.scheme.ts!r}; set the method with --set scheme.ts={chosen}")
+        a = self.X.getArray(readonly=True)[: self.n]
+        self.dt_cfl = self._cfl_dt(a)
+        self.ts.setTimeStep(self.dt_cfl)
+        self._observe(0.0, a)
+
+    # -- set-up -------------------------------------------------------------------
+    def _setup_explicit(self) -> None:
+        disc = self.disc
+        self.Minv = _block_inverse_mass(disc)
+        self.b = compat.create_vector(disc.rhs_form)
+        self.work = self.b.duplicate()
+        self.owns_outflow = len(disc.outflow_dof) > 0
+        nloc = self.n + (1 if self.owns_outflow else 0)
+        self.X = PETSc.Vec().createMPI((nloc, PETSc.DECIDE), comm=self.comm)
+        x = self.X.getArray()
+        x[: self.n] = compat.petsc_vector(disc.u).getArray(readonly=True)[: self.n]
+        if self.owns_outflow:
+            x[self.n] = 0.0
+        self.F = self.X.duplicate()
+        self.ts.setType(self.scheme.ts)
+        if self.scheme.ts == "ssp":
+            opts = PETSc.Options()
+            if not opts.hasName("ts_ssp_type"):
+                opts.setValue("ts_ssp_type", "rks3")
+            if not opts.hasName("ts_ssp_nstages"):
+                opts.setValue("ts_ssp_nstages", 4)
+        self.ts.setRHSFunction(self._rhs, self.F)
+
+    def _setup_implicit(self) -> None:
+        disc = self.disc
+        self.Fvec = compat.create_vector(disc.residual_form)
+        self.J = compat.create_matrix(disc.jacobian_form)
+        self.X = PETSc.Vec().createMPI((self.n, PETSc.DECIDE), comm=self.comm)
+        self.X.getArray()[:] = compat.petsc_vector(disc.u).getArray(readonly=True)[: self.n]
+        self.ts.setType(self.scheme.ts)
+        if self.scheme.ts == "theta":
+            self.ts.setTheta(0.5)
+        self.ts.setIFunction(self._ifunction, self.X.duplicate())
+        self.ts.setIJacobian(self._ijacobian, self.J, self.J)
+        snes = self.ts.getSNES()
+        snes.setType("newtonls")
+        snes.setTolerances(rtol=1e-10, atol=1e-12, max_it=25)
+        ksp = snes.getKSP()
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("lu")
+        pc.setFactorSolverType("petsc")
+        self.quadrature = self.scheme.ts in QUADRATURE_TS
+        if self.quadrature:
+            self.cost = PETSc.Vec().createMPI((1 if self.comm.rank == 0 else 0, 1), comm=self.comm)
+            q = self.ts.createQuadratureTS(forward=True)
+            q.setRHSFunction(self._cost, self.cost)
+        else:
+            log.warning("TS type %r has no forward quadrature in PETSc: the outflow integral "
+                        "is the trapezoid rule of the per-step values", self.scheme.ts)
+
+    # -- callbacks ------------------------------------------------------------------
+    def _load(self, X: PETSc.Vec, f) -> np.ndarray:
+        a = X.getArray(readonly=True)
+        f.x.array[: self.n] = a[: self.n]
+        compat.scatter_forward(f)
+        return a
+
+    def _rhs(self, ts, t, X, F) -> None:
+        a = self._load(X, self.disc.u)
+        compat.assemble_vector_into(self.b, self.disc.rhs_form)
+        self.Minv.mult(self.b, self.work)
+        f = F.getArray()
+        f[: self.n] = self.work.getArray(readonly=True)
+        if self.owns_outflow:
+            f[self.n] = self.disc.outflow_rate_local(a)
+
+    def _ifunction(self, ts, t, X, Xdot, F) -> None:
+        self._load(X, self.disc.u)
+        self._load(Xdot, self.disc.u_dot)
+        self.disc.dt.value = ts.getTimeStep()
+        compat.assemble_vector_into(self.Fvec, self.disc.residual_form)
+        if self.disc.bcs:
+            compat.set_bc_residual(self.Fvec, self.disc.bcs, compat.petsc_vector(self.disc.u))
+        F.getArray()[:] = self.Fvec.getArray(readonly=True)[: self.n]
+
+    def _ijacobian(self, ts, t, X, Xdot, shift, J, P) -> None:
+        self._load(X, self.disc.u)
+        self._load(Xdot, self.disc.u_dot)
+        self.disc.shift.value = shift
+        compat.assemble_matrix_into(P, self.disc.jacobian_form, self.disc.bcs)
+        if J != P:
+            J.assemble()
+
+    def _cost(self, ts, t, X, F) -> None:
+        q = self.comm.allreduce(self.disc.outflow_rate_local(X.getArray(readonly=True)), op=MPI.SUM)
+        if self.comm.rank == 0:
+            F.getArray()[0] = q
+
+    # -- post-step control ------------------------------------------------------------
+    def _cfl_dt(self, a: np.ndarray) -> float:
+        return self.scheme.cfl * self.disc.h_min / self.disc.max_speed(a)
+
+    def _observe(self, t: float, a: np.ndarray) -> None:
+        rec = self.record
+        q = self.comm.allreduce(self.disc.outflow_rate_local(a), op=MPI.SUM)
+        R = self.disc.R_values(a)
+        rmax = self.comm.allreduce(float(R.max()) if len(R) else -np.inf, op=MPI.MAX)
+        rmin = self.comm.allreduce(float(R.min()) if len(R) else np.inf, op=MPI.MIN)
+        rec.t.append(t)
+        rec.Q0.append(q)
+        if rmax > rec.R_max:
+            rec.R_max, rec.t_R_max = rmax, t
+        rec.R_min = min(rec.R_min, rmin)
+
+    def _post_step(self, ts) -> None:
+        X = ts.getSolution()
+        a = X.getArray()
+        t, dt = ts.getTime(), ts.getTimeStep()
+        finite = self.comm.allreduce(bool(np.all(np.isfinite(a))), op=MPI.LAND)
+        if not finite:
+            bad = [name for name, idx in (("h_tilde", self.disc.h_dofs), ("R", self.disc.R_dofs))
+                   if not np.all(np.isfinite(a[idx]))]
+            bad = sorted(set(sum(self.comm.allgather(bad), [])))
+            self.failure = (f"non-finite value in field {', '.join(bad)} at step "
+                            f"{ts.getStepNumber()}, t = {t:.6g}, dt = {dt:.3g}")
+            ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
+            return
+        if self.limiter is not None:
+            self.record.limited_cells += self.limiter.apply(a[: self.n])
+        vmax = self.disc.max_speed(a[: self.n])
+        self.record.cfl_max = max(self.record.cfl_max, dt * vmax / self.disc.h_min)
+        self.record.dt.append(dt)
+        self._observe(t, a[: self.n])
+        self.dt_cfl = self.scheme.cfl * self.disc.h_min / vmax
+        remaining = ts.getMaxTime() - t
+        ts.setTimeStep(min(self.dt_cfl, remaining) if remaining > 0 else self.dt_cfl)
+        if self.progress is not None:
+            self.progress(t)
+
+    # -- driving ---------------------------------------------------------------------
+    def advance_to(self, t_goal: float) -> None:
+        """Integrate to exactly t_goal (≥ the current time)."""
+        if t_goal <= self.ts.getTime():
+            return
+        self.ts.setMaxTime(t_goal)
+        self.ts.setTimeStep(min(self.dt_cfl, t_goal - self.ts.getTime()))
+        self.ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
+        try:
+            self.ts.solve(self.X)
+        except PETSc.Error as exc:
+            raise SolverError(f"PETSc failed near t = {self.ts.getTime():.6g}: error {exc.ierr}") from None
+        if self.failure:
+            raise SolverError(self.failure)
+        reason = self.ts.getConvergedReason()
+        if reason < 0:
+            names = {v: k for k, v in vars(PETSc.TS.ConvergedReason).items() if isinstance(v, int)}
+            snes_reason = self.ts.getSNES().getConvergedReason() if not self.scheme.explicit else None
+            extra = f", SNES reason {snes_reason}" if snes_reason is not None else ""
+            raise SolverError(f"TS diverged ({names.get(reason, reason)}{extra}) at t = "
+                              f"{self.ts.getTime():.6g}, step {self.ts.getStepNumber()}")
+        if not math.isclose(self.ts.getTime(), t_goal, rel_tol=1e-12, abs_tol=1e-12):
+            raise SolverError(f"TS stopped at t = {self.ts.getTime()} before t = {t_goal}")
+
+    def state(self) -> np.ndarray:
+        """The owned dof values (h̃ and R), written back into the dolfinx function."""
+        a = self._load(self.X, self.disc.u)
+        return a[: self.n].copy()
+
+    @property
+    def steps(self) -> int:
+        return self.ts.getStepNumber()
+
+    def outflow_integral(self) -> float:
+        """∫₀ᵗ Q(R(0,s)) ds, integrated consistently with the time scheme where possible."""
+        if self.scheme.explicit:
+            local = self.X.getArray(readonly=True)[self.n] if self.owns_outflow else 0.0
+            return self.comm.allreduce(float(local), op=MPI.SUM)
+        if self.quadrature:
+            c = self.ts.getCostIntegral()
+            local = float(c.getArray(readonly=True)[0]) if self.comm.rank == 0 else 0.0
+            return self.comm.allreduce(local, op=MPI.SUM)
+        t, q = np.asarray(self.record.t), np.asarray(self.record.Q0)
+        return float(np.sum(0.5 * (q[1:] + q[:-1]) * np.diff(t)))
+
+    @property
+    def outflow_method(self) -> str:
+        if self.scheme.explicit:
+            return "runge-kutta stages"
+        return "ts-quadrature" if self.quadrature else "trapezoid"

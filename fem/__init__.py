@@ -2,7 +2,8 @@
 
 Scripts use `fem.run(scene)` with a scene from `fem.load_scene(path)`.
 """
-from .scene import SceneError, load as load_scene  # noqa: F401
+from .errors import SceneError, SolverError  # noqa: F401
+from .scene import load as load_scene  # noqa: F401
 
 
 def run(scene, **kwargs):

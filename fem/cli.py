@@ -52,9 +52,17 @@ def _split_petsc(argv: list[str]) -> tuple[list[str], list[str]]:
     return ours, petsc
 
 
-def _configure_logging(quiet: bool) -> None:
-    from mpi4py import MPI
+def _rank() -> int:
+    """MPI rank without initialising MPI for commands that do not need it."""
+    import os
 
+    for var in ("OMPI_COMM_WORLD_RANK", "PMI_RANK"):
+        if var in os.environ:
+            return int(os.environ[var])
+    return 0
+
+
+def _configure_logging(quiet: bool) -> None:
     level = logging.WARNING if quiet else logging.INFO
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
@@ -62,7 +70,7 @@ def _configure_logging(quiet: bool) -> None:
     root.handlers[:] = []
     root.setLevel(logging.WARNING)
     fem_log = logging.getLogger("fem")
-    fem_log.handlers[:] = [handler] if MPI.COMM_WORLD.rank == 0 else [logging.NullHandler()]
+    fem_log.handlers[:] = [handler] if _rank() == 0 else [logging.NullHandler()]
     fem_log.setLevel(level)
     fem_log.propagate = False
     for noisy in ("ffcx", "UFL", "dolfinx"):
@@ -74,12 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     ours, petsc = _split_petsc(argv)
     args = _parser().parse_args(ours)
     _configure_logging(getattr(args, "quiet", False))
-    from mpi4py import MPI
+    from .errors import SceneError, SolverError
 
-    from .scene import SceneError
-    from .stepper import SolverError
-
-    rank0 = MPI.COMM_WORLD.rank == 0
+    rank0 = _rank() == 0
     try:
         if petsc:
             from petsc4py import PETSc

@@ -7,45 +7,18 @@ implicit: the residual and its Jacobian), and nothing else.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
-
 import numpy as np
 import ufl
 from mpi4py import MPI
 
 from . import compat, forms
 from .model import OpenCell
+from .scene import Scheme
 
 log = logging.getLogger(__name__)
 
 H_TILDE, R_FIELD = 0, 1
 FIELD_NAMES = {H_TILDE: "h_tilde", R_FIELD: "R"}
-EXPLICIT_TS = {"ssp": 2.0, "euler": 1.0}  # SSP coefficient of each explicit method
-
-
-@dataclass(frozen=True)
-class Scheme:
-    """How the equations are discretised and stepped."""
-
-    family: str = "dg"      # "dg" (upwind) or "supg" (continuous Galerkin)
-    degree: int = 1
-    ts: str = "ssp"         # PETSc TS type: explicit "ssp"/"euler", or implicit "cn", "beuler", "theta", "bdf", ...
-    cfl: float = 0.5        # Δt · max speed / h_min
-    limiter: bool = True    # mass-conserving positivity device for R
-
-    @property
-    def explicit(self) -> bool:
-        return self.ts in EXPLICIT_TS
-
-    def cfl_limit(self) -> float | None:
-        """Linear-stability CFL bound of an explicit DG-p scheme, None if implicit."""
-        if not self.explicit:
-            return None
-        return EXPLICIT_TS[self.ts] / (2 * self.degree + 1)
-
-    @property
-    def label(self) -> str:
-        return f"{self.family.upper()}-P{self.degree}"
 
 
 class Discretisation:

@@ -111,7 +111,7 @@ class OutputFolder:
     """
 
     def __init__(self, target: Path, comm, overwrite: bool = False):
-        from .scene import SceneError
+        from .errors import SceneError
 
         self.target, self.comm, self.overwrite = Path(target), comm, overwrite
         err, tmp = None, None

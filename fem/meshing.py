@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .scene import SceneError
+from .errors import SceneError
 
 
 def graded_vertices(L: float, cells: int, grading: float = 1.0, refine_at: str = "top") -> np.ndarray:

@@ -43,13 +43,37 @@ import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .discretisation import EXPLICIT_TS, Scheme
+from .errors import SceneError
+
+EXPLICIT_TS = {"ssp": 2.0, "euler": 1.0}  # SSP coefficient of each explicit method
+
+
+@dataclass(frozen=True)
+class Scheme:
+    """How the equations are discretised and stepped."""
+
+    family: str = "dg"      # "dg" (upwind) or "supg" (continuous Galerkin)
+    degree: int = 1
+    ts: str = "ssp"         # PETSc TS type: explicit "ssp"/"euler", or implicit "cn", "beuler", "theta", "bdf", ...
+    cfl: float = 0.5        # Δt · max speed / h_min
+    limiter: bool = True    # mass-conserving positivity device for R
+
+    @property
+    def explicit(self) -> bool:
+        return self.ts in EXPLICIT_TS
+
+    def cfl_limit(self) -> float | None:
+        """Linear-stability CFL bound of an explicit DG-p scheme, None if implicit."""
+        if not self.explicit:
+            return None
+        return EXPLICIT_TS[self.ts] / (2 * self.degree + 1)
+
+    @property
+    def label(self) -> str:
+        return f"{self.family.upper()}-P{self.degree}"
+
 
 IMPLICIT_TS = ("cn", "beuler", "theta", "bdf", "arkimex", "rosw", "alpha", "glle")
-
-
-class SceneError(ValueError):
-    """A scene that cannot be run, with a one-line reason."""
 
 
 @dataclass(frozen=True)

@@ -25,14 +25,11 @@ from petsc4py import PETSc
 
 from . import compat
 from .discretisation import R_FIELD, Discretisation
+from .errors import SolverError
 
 log = logging.getLogger(__name__)
 
 QUADRATURE_TS = {"theta", "cn", "beuler"}
-
-
-class SolverError(RuntimeError):
-    """The time integration failed; the message says where and why."""
 
 
 @dataclass

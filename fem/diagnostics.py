@@ -29,8 +29,15 @@ def evaluate(node_x: np.ndarray, nodal: np.ndarray, s: np.ndarray) -> tuple[np.n
     return x, vals
 
 
-def l1_error(vertex_x: np.ndarray, node_x: np.ndarray, nodal: np.ndarray, exact) -> tuple[float, float, float]:
-    """(∫|u_h − u| dx, ∫|u| dx, max |u_h − u| at the quadrature points) by Gauss quadrature per cell."""
+def l1_error(vertex_x: np.ndarray, node_x: np.ndarray, nodal: np.ndarray, exact,
+             window: tuple[float, float] | None = None) -> tuple[float, float, float]:
+    """(∫|u_h − u| dx, ∫|u| dx, max |u_h − u| at the quadrature points) by Gauss quadrature per cell.
+
+    With a window (a, b), only the cells lying inside [a, b] count.
+    """
+    if window is not None:
+        keep = (vertex_x[:, 0] >= window[0]) & (vertex_x[:, 1] <= window[1])
+        vertex_x, node_x, nodal = vertex_x[keep], node_x[keep], nodal[keep]
     g, w = np.polynomial.legendre.leggauss(GAUSS_POINTS)
     s, w = 0.5 * (g + 1.0), 0.5 * w
     nx = vertex_x if nodal.shape[1] == 1 else node_x

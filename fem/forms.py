@@ -44,13 +44,21 @@ def downwind_weight(speed, n):
     return 0.5 * (abs(sn) - sn)
 
 
+def measures(n):
+    """dx, dS, ds bound to the mesh of a facet normal (so that terms that vanish for P0 keep a domain)."""
+    domain = n.ufl_domain()
+    return (ufl.Measure("dx", domain=domain), ufl.Measure("dS", domain=domain),
+            ufl.Measure("ds", domain=domain))
+
+
 def dg_advection_upwind(u, w, speed, inflow_value, n):
     """A(u; w) for ∂ₜu + speed ∂ₓu = 0 (advective upwind DG), inflow value weak."""
-    vol = speed * u.dx(0) * w * ufl.dx
+    dx, dS, ds = measures(n)
+    vol = speed * u.dx(0) * w * dx
     wp = downwind_weight(_side(speed, "+"), n("+"))
     wm = downwind_weight(_side(speed, "-"), n("-"))
-    interior = (wp * (u("+") - u("-")) * w("+") + wm * (u("-") - u("+")) * w("-")) * ufl.dS
-    boundary = downwind_weight(speed, n) * (u - inflow_value) * w * ufl.ds
+    interior = (wp * (u("+") - u("-")) * w("+") + wm * (u("-") - u("+")) * w("-")) * dS
+    boundary = downwind_weight(speed, n) * (u - inflow_value) * w * ds
     return vol + interior + boundary
 
 
@@ -58,9 +66,10 @@ def dg_downhill_conservative(R, w, flux, inflow_value, n):
     """A(R; w) for ∂ₜR − ∂ₓQ(R) = 0 with the Godunov (upwind, right-state) flux."""
     R_up = ufl.conditional(ufl.lt(n("+")[0], 0.0), R("+"), R("-"))
     R_b = ufl.conditional(ufl.lt(n[0], 0.0), R, inflow_value)
-    vol = flux(R) * w.dx(0) * ufl.dx
-    interior = flux(R_up) * n("+")[0] * (w("+") - w("-")) * ufl.dS
-    boundary = flux(R_b) * n[0] * w * ufl.ds
+    dx, dS, ds = measures(n)
+    vol = flux(R) * w.dx(0) * dx
+    interior = flux(R_up) * n("+")[0] * (w("+") - w("-")) * dS
+    boundary = flux(R_b) * n[0] * w * ds
     return vol - interior - boundary
 
 

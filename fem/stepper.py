@@ -217,7 +217,8 @@ class TimeStepper:
         ksp.setType("preonly")
         pc = ksp.getPC()
         pc.setType("lu")
-        pc.setFactorSolverType("petsc")
+        # PETSc's own LU is ~10x faster than MUMPS on these banded 1-D systems, but serial only
+        pc.setFactorSolverType("petsc" if self.comm.size == 1 else "mumps")
         self.quadrature = self.scheme.ts in QUADRATURE_TS
         if self.quadrature:
             self.cost = PETSc.Vec().createMPI((1 if self.comm.rank == 0 else 0, 1), comm=self.comm)
@@ -316,19 +317,32 @@ class TimeStepper:
         self.ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
         try:
             self.ts.solve(self.X)
+            failed = None
         except PETSc.Error as exc:
-            raise SolverError(f"PETSc failed near t = {self.ts.getTime():.6g}: error {exc.ierr}") from None
+            failed = exc.ierr
         if self.failure:
             raise SolverError(self.failure)
         reason = self.ts.getConvergedReason()
-        if reason < 0:
-            names = {v: k for k, v in vars(PETSc.TS.ConvergedReason).items() if isinstance(v, int)}
-            snes_reason = self.ts.getSNES().getConvergedReason() if not self.scheme.explicit else None
-            extra = f", SNES reason {snes_reason}" if snes_reason is not None else ""
-            raise SolverError(f"TS diverged ({names.get(reason, reason)}{extra}) at t = "
-                              f"{self.ts.getTime():.6g}, step {self.ts.getStepNumber()}")
+        if failed is not None or reason < 0:
+            raise SolverError(self._diagnose(reason, failed))
         if not math.isclose(self.ts.getTime(), t_goal, rel_tol=1e-12, abs_tol=1e-12):
             raise SolverError(f"TS stopped at t = {self.ts.getTime()} before t = {t_goal}")
+
+    def _diagnose(self, reason: int, ierr: int | None) -> str:
+        """Which PETSc reason stopped the run, never 'success'."""
+        names = {v: k for k, v in vars(PETSc.TS.ConvergedReason).items() if isinstance(v, int)}
+        msg = f"time stepping failed at t = {self.ts.getTime():.6g}, step {self.ts.getStepNumber()}, " \
+              f"dt = {self.ts.getTimeStep():.3g}: TS reason {names.get(reason, reason)}"
+        if not self.scheme.explicit:
+            snes = self.ts.getSNES()
+            snames = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items() if isinstance(v, int)}
+            kname = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
+            sr, kr = snes.getConvergedReason(), snes.getKSP().getConvergedReason()
+            msg += f", SNES reason {snames.get(sr, sr)} after {snes.getIterationNumber()} iterations"
+            msg += f", KSP reason {kname.get(kr, kr)}"
+        if ierr is not None:
+            msg += f" (PETSc error code {ierr})"
+        return msg
 
     def state(self) -> np.ndarray:
         """The owned dof values (h̃ and R), written back into the dolfinx function."""

@@ -155,6 +155,8 @@ def _summary(scene, cell, events, result, rec, stepper, disc, mass_err, wall) ->
             "Q_max": float(q.max()) if len(q) else None,
             "mass_balance": mass_err, "outflow_integral": stepper.outflow_method,
             "R_min": rec.R_min, "cfl_max": rec.cfl_max, "limited_cells": rec.limited_cells,
+            "negative_mean_cells": stepper.limiter.negative_means if stepper.limiter else 0,
+            "redistributed_mass": stepper.limiter.redistributed if stepper.limiter else 0.0,
         },
         "errors": frames,
         "wall_s": wall,

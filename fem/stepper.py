@@ -83,7 +83,10 @@ class PositivityLimiter:
     exactly.  For P2 the minimum includes the parabola's interior extremum.
     CG: negative nodal values are set to 0 and the positive ones rescaled so that
     ∫R dx is unchanged (a global, exactly conservative redistribution).
-    Cells whose own mean is negative cannot be fixed locally; they are counted.
+    A cell whose own mean is negative (this happens where R ≈ 0 and the DG h̃
+    undershoots at its kink, e.g. when the uphill front leaves at x = L) is set to
+    0 and its negative mass is taken from all positive cells in proportion: ∫R dx
+    is unchanged, and the count and the mass moved are reported in the summary.
     """
 
     def __init__(self, disc: Discretisation):
@@ -97,7 +100,8 @@ class PositivityLimiter:
             self.cell_R = mR[np.take_along_axis(cd, order, axis=1)]   # W dofs sorted by x
             wts = disc.weights[self.cell_R]
             self.mean_w = wts / wts.sum(axis=1, keepdims=True)
-        self.negative_means = 0
+        self.negative_means = 0      # cells whose mean was negative (count over all steps)
+        self.redistributed = 0.0     # mass moved to make those cells zero
 
     def apply(self, a: np.ndarray) -> int:
         """Limit the owned array in place; return the number of limited cells."""
@@ -115,15 +119,29 @@ class PositivityLimiter:
             inside = (s > 0) & (s < 1)
             vmin = np.where(inside, np.minimum(vmin, A0 + B * s + C * s * s), vmin)
         bad = vmin < 0.0
-        if not bad.any():
+        comm = self.disc.mesh.comm
+        if not comm.allreduce(bool(bad.any()), op=MPI.LOR):
             return 0
         mean = np.sum(vals * self.mean_w, axis=1)
-        self.negative_means += int(np.count_nonzero(mean[bad] < 0.0))
         fix = bad & (mean >= 0.0)
         theta = mean[fix] / (mean[fix] - vmin[fix])
         vals[fix] = mean[fix, None] + theta[:, None] * (vals[fix] - mean[fix, None])
-        a[self.cell_R[fix]] = vals[fix]
-        return int(np.count_nonzero(fix))
+        negative = mean < 0.0
+        if comm.allreduce(bool(negative.any()), op=MPI.LOR):
+            # cells whose mean is itself negative: zero them and take their (negative)
+            # mass from all positive cells proportionally, so ∫R dx is unchanged
+            cell_mass = np.sum(vals * self.disc.weights[self.cell_R], axis=1)
+            deficit = comm.allreduce(float(cell_mass[negative].sum()), op=MPI.SUM)
+            positive = comm.allreduce(float(cell_mass[~negative].sum()), op=MPI.SUM)
+            self.negative_means += comm.allreduce(int(np.count_nonzero(negative)), op=MPI.SUM)
+            self.redistributed += -deficit
+            vals[negative] = 0.0
+            if positive > 0.0:
+                vals[~negative] *= (positive + deficit) / positive
+            a[self.cell_R] = vals
+        else:
+            a[self.cell_R[fix]] = vals[fix]
+        return int(np.count_nonzero(fix | negative))
 
     def _apply_cg(self, a: np.ndarray) -> int:
         comm = self.disc.mesh.comm

@@ -1,0 +1,45 @@
+"""Shared helpers: run the CLI as a user would, build small scenes in-process."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+OPEN_CELL = REPO / "runs" / "open_cell.toml"
+
+
+def cli_env() -> dict:
+    env = dict(os.environ)
+    env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1", PYTHONPATH=str(REPO))
+    return env
+
+
+def run_cli(*args, ranks: int | None = None, timeout: float = 900) -> subprocess.CompletedProcess:
+    """`python -m fem ARGS` (under `mpirun -n ranks` if given), capturing its output."""
+    cmd = [sys.executable, "-m", "fem", *map(str, args)]
+    if ranks:
+        cmd = ["mpirun", "-n", str(ranks), "--oversubscribe", *cmd]
+    return subprocess.run(cmd, cwd=REPO, env=cli_env(), capture_output=True, text=True, timeout=timeout)
+
+
+def summary(folder: Path) -> dict:
+    return json.loads((Path(folder) / "summary.json").read_text())
+
+
+def small_scene(cells=100, family="dg", degree=1, ts="ssp", cfl=0.5, times=("0.5*t1", "t1"), L=1000.0, **model):
+    from fem import scene
+
+    return scene.from_dict({"model": dict(model), "cell": {"L": L}, "mesh": {"cells": cells},
+                            "scheme": {"family": family, "degree": degree, "ts": ts, "cfl": cfl},
+                            "output": {"times": list(times)}})
+
+
+@pytest.fixture
+def tmp_out(tmp_path):
+    return tmp_path / "out"

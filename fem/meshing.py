@@ -1,6 +1,8 @@
 """Interval meshes: uniform or geometrically graded from the scene, or a file read with meshio."""
 from __future__ import annotations
 
+import contextlib
+import io
 from pathlib import Path
 
 import numpy as np
@@ -34,10 +36,14 @@ def read_vertices(path: Path, L: float) -> np.ndarray:
 
     if not path.is_file():
         raise SceneError(f"mesh file {str(path)!r} does not exist")
+    fmt = "gmsh" if path.suffix == ".msh" else None      # .msh is ambiguous to meshio (ansys, gmsh)
+    said = io.StringIO()
     try:
-        m = meshio.read(path)
-    except Exception as exc:  # meshio raises many types for corrupt files
-        raise SceneError(f"mesh file {str(path)!r} cannot be read ({exc.__class__.__name__}: {exc})") from None
+        with contextlib.redirect_stderr(said), contextlib.redirect_stdout(said):
+            m = meshio.read(path, file_format=fmt)
+    except (Exception, SystemExit) as exc:  # meshio raises many types (and may exit) on corrupt files
+        reason = " ".join((said.getvalue() or str(exc)).split()) or exc.__class__.__name__
+        raise SceneError(f"mesh file {str(path)!r} cannot be read ({reason})") from None
     lines = [c.data for c in m.cells if c.type == "line"]
     if not lines:
         raise SceneError(f"mesh file {str(path)!r} has no line cells")

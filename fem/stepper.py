@@ -26,6 +26,7 @@ from petsc4py import PETSc
 from . import compat
 from .discretisation import R_FIELD, Discretisation
 from .errors import SolverError
+from .scene import EXPLICIT_TS
 
 log = logging.getLogger(__name__)
 
@@ -189,6 +190,11 @@ class TimeStepper:
         if (chosen in ("ssp", "euler", "rk")) != self.scheme.explicit:
             raise SolverError(f"PETSc option -ts_type {chosen} does not match the scene's scheme.ts = "
                               f"{self.scheme.ts!r}; set the method with --set scheme.ts={chosen}")
+        if chosen != self.scheme.ts:
+            limit = EXPLICIT_TS.get(chosen)
+            if limit is None or self.scheme.cfl > limit / (2 * self.scheme.degree + 1):
+                raise SolverError(f"PETSc option -ts_type {chosen}: CFL {self.scheme.cfl} is not known to be "
+                                  f"stable with it; set the method with --set scheme.ts=... instead")
         a = self.X.getArray(readonly=True)[: self.n]
         self.dt_cfl = self._cfl_dt(a)
         self.ts.setTimeStep(self.dt_cfl)

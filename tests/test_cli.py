@@ -1,0 +1,160 @@
+"""The command line as a user meets it: bad input gets one line, exit 2, no traceback, and
+nothing is lost; PETSc options reach the solvers; `fem view` renders a run."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from fem import SolverError
+from conftest import OPEN_CELL, run_cli, small_scene, summary
+
+QUICK = ["--set", "mesh.cells=50", "--set", 'output.times=["0.25*t1"]', "--quiet"]
+
+
+def write(tmp_path, text, name="scene.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def scene_text(**sections) -> str:
+    base = {"model": "", "cell": "L = 1000.0", "mesh": "cells = 50", "scheme": "",
+            "output": 'times = ["0.25*t1"]'}
+    base.update(sections)
+    return "\n".join(f"[{k}]\n{v}" for k, v in base.items())
+
+
+BAD_SCENES = {
+    "malformed TOML": "[model\nd = 1",
+    "empty file": "",
+    "unknown section": scene_text() + "\n[extra]\na = 1",
+    "unknown key": scene_text(model="dd = 1.0"),
+    "wrong type": scene_text(mesh='cells = "many"'),
+    "fractional cells": scene_text(mesh="cells = 10.5"),
+    "zero cells": scene_text(mesh="cells = 0"),
+    "nan": scene_text(model="eta = nan"),
+    "inf": scene_text(cell="L = inf"),
+    "L <= 0": scene_text(cell="L = -5.0"),
+    "d <= 0": scene_text(model="d = 0.0"),
+    "gamma <= 0": scene_text(model="gamma = -1.0"),
+    "v_uh <= 0": scene_text(model="v_uh = 0.0"),
+    "eta <= 0": scene_text(model="eta = 0.0"),
+    "eta >= pi/2": scene_text(model="eta = 1.6"),
+    "degree 0 with SUPG": scene_text(scheme='family = "supg"\ndegree = 0\nts = "cn"'),
+    "unknown scheme": scene_text(scheme='family = "fv"'),
+    "unknown model": scene_text(model='velocity = "cubic"'),
+    "unknown TS type": scene_text(scheme='ts = "magic"'),
+    "explicit SUPG": scene_text(scheme='family = "supg"\nts = "ssp"'),
+    "explicit CFL over its limit": scene_text(scheme="degree = 2\ncfl = 0.5"),
+    "times unsorted": scene_text(output='times = ["t1", "0.5*t1"]'),
+    "times negative": scene_text(output="times = [-1.0]"),
+    "unknown name in a time": scene_text(output='times = ["t3"]'),
+    "bad time expression": scene_text(output='times = ["t1 +"]'),
+    "missing mesh file": scene_text(mesh='file = "nowhere.msh"'),
+    "corrupt mesh file": scene_text(mesh='file = "corrupt.msh"'),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_SCENES))
+def test_bad_scene(case, tmp_path):
+    (tmp_path / "corrupt.msh").write_text("$MeshFormat\nthis is not a mesh\n")
+    path = write(tmp_path, BAD_SCENES[case])
+    out = tmp_path / "out"
+    proc = run_cli("run", path, "--out", out, "--quiet")
+    assert proc.returncode == 2, (case, proc.stdout, proc.stderr)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("fem: error:"), (case, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
+    assert not list(tmp_path.glob(".out.tmp-*"))
+
+
+def test_missing_scene_path(tmp_path):
+    proc = run_cli("run", tmp_path / "nope.toml")
+    assert proc.returncode == 2 and "does not exist" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_bad_set_syntax(tmp_path):
+    proc = run_cli("run", OPEN_CELL, "--set", "cells=5", "--out", tmp_path / "o")
+    assert proc.returncode == 2 and "section.key=value" in proc.stderr
+
+
+def test_existing_output_is_kept_unless_overwrite(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "precious.txt").write_text("keep me")
+    proc = run_cli("run", OPEN_CELL, "--out", out, *QUICK)
+    assert proc.returncode == 2 and "--overwrite" in proc.stderr
+    assert (out / "precious.txt").read_text() == "keep me"
+    # a failing run with --overwrite still loses nothing
+    proc = run_cli("run", OPEN_CELL, "--out", out, "--overwrite", *QUICK, "--set", "scheme.cfl=5.0")
+    assert proc.returncode == 2
+    assert (out / "precious.txt").read_text() == "keep me"
+    proc = run_cli("run", OPEN_CELL, "--out", out, "--overwrite", *QUICK)
+    assert proc.returncode == 0, proc.stderr
+    assert not (out / "precious.txt").exists() and (out / "summary.json").is_file()
+    assert not list(tmp_path.glob(".out.*"))
+
+
+def test_unwritable_output_folder(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    proc = run_cli("run", OPEN_CELL, "--out", blocker / "out", *QUICK)
+    assert proc.returncode == 2 and "cannot create" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_petsc_options_reach_the_solver(tmp_path):
+    """-snes_max_it 1 makes Newton fail: the error names the TS and SNES reasons."""
+    proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o", *QUICK, "--set", 'scheme.family="supg"',
+                   "--set", 'scheme.ts="cn"', "-snes_max_it", "1")
+    assert proc.returncode == 2, proc.stderr
+    assert "SNES reason DIVERGED_MAX_IT" in proc.stderr and "TS reason" in proc.stderr
+    assert not (tmp_path / "o").exists()
+    proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o2", *QUICK, "-ts_type", "beuler")
+    assert proc.returncode == 2 and "does not match" in proc.stderr
+    proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o3", *QUICK, "-ts_type", "euler")
+    assert proc.returncode == 2 and "CFL" in proc.stderr
+
+
+def test_nan_is_caught_in_the_step_it_appears():
+    from mpi4py import MPI
+
+    from fem import compat
+    from fem.discretisation import Discretisation
+    from fem.stepper import TimeStepper
+
+    sc = small_scene(cells=20)
+    mesh = compat.uniform_interval_mesh(MPI.COMM_WORLD, 20, sc.cell.L)
+    disc = Discretisation(sc.open_cell(), mesh, sc.scheme, {})
+    disc.set_initial()
+    stepper = TimeStepper(disc)
+    stepper.advance_to(1.0)
+    steps = stepper.steps
+    stepper.X.getArray()[disc.R_dofs[3]] = math.nan
+    with pytest.raises(SolverError, match=r"non-finite value in field (h_tilde, )?R(, h_tilde)? at step") as info:
+        stepper.advance_to(2.0)
+    assert f"step {steps + 1}," in str(info.value) and "dt =" in str(info.value)
+
+
+def test_view_renders_a_png(tmp_path):
+    out = tmp_path / "out"
+    assert run_cli("run", OPEN_CELL, "--out", out, *QUICK).returncode == 0
+    proc = run_cli("view", out)
+    assert proc.returncode == 0, proc.stderr
+    png = out / "view.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    import matplotlib.image
+
+    img = matplotlib.image.imread(png)
+    assert img.shape[0] > 100 and np.std(img[..., :3]) > 0.05     # not a blank picture
+    proc = run_cli("view", tmp_path / "missing")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_main_command_prints_the_table(tmp_path):
+    proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o", *QUICK)
+    assert proc.returncode == 0
+    s = summary(tmp_path / "o")
+    assert f"{s['analytic']['R_max']:.6g}" in proc.stdout
+    assert json.dumps(s)  # valid JSON round trip

@@ -126,13 +126,6 @@ def dirichlet_zero(W, i: int, marker):
     return _fem.dirichletbc(zero, dofs, W.sub(i))
 
 
-def locate_dofs(W, i: int, marker) -> np.ndarray:
-    """Local indices in W of the dofs of field i at points where marker(x)."""
-    V, _ = W.sub(i).collapse()
-    dofs = _fem.locate_dofs_geometrical((W.sub(i), V), marker)
-    return np.asarray(dofs[0], dtype=np.int32)
-
-
 def owned_size(V) -> int:
     im = V.dofmap.index_map
     return im.size_local * V.dofmap.index_map_bs

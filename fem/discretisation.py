@@ -37,8 +37,7 @@ class Discretisation:
         self.sub = {i: compat.sub_space(self.W, i) for i in (H_TILDE, R_FIELD)}
         self.R_dofs = self.sub[R_FIELD][1][self.sub[R_FIELD][1] < self.n_owned]
         self.h_dofs = self.sub[H_TILDE][1][self.sub[H_TILDE][1] < self.n_owned]
-        outflow = compat.locate_dofs(self.W, R_FIELD, lambda x: np.isclose(x[0], 0.0))
-        self.outflow_dof = outflow[outflow < self.n_owned]  # empty except on one rank
+        self.outflow_dof = self._outflow_dof()  # empty except on the rank that owns x = 0
         self.bcs = []
         if scheme.family == "supg":
             L = cell.L
@@ -54,6 +53,18 @@ class Discretisation:
         xv = compat.cell_vertex_x(self.mesh, self.ncells)
         local = float(np.min(xv[:, 1] - xv[:, 0])) if len(xv) else np.inf
         return self.mesh.comm.allreduce(local, op=MPI.MIN)
+
+    def _outflow_dof(self) -> np.ndarray:
+        """The R dof whose value is the trace at x = 0: the leftmost node of the cell at x = 0
+        (the vertex node for degree ≥ 1, the cell value for DG-P0)."""
+        VR, to_W = self.sub[R_FIELD]
+        xv = compat.cell_vertex_x(self.mesh, self.ncells)
+        first = np.flatnonzero(np.isclose(xv[:, 0], 0.0))
+        if len(first) == 0:
+            return np.zeros(0, dtype=np.int32)
+        dofs = compat.cell_dofs(VR, self.ncells)[first[0]]
+        dof = to_W[dofs[np.argmin(compat.dof_x(VR)[dofs])]]
+        return np.array([dof], dtype=np.int32) if dof < self.n_owned else np.zeros(0, dtype=np.int32)
 
     # -- forms --------------------------------------------------------------------
     def _build_forms(self, w) -> None:

@@ -7,6 +7,8 @@ mixed element (`ufl.MixedElement` → basix.ufl), `Function.vector` (→
 """
 from __future__ import annotations
 
+import contextlib
+import logging
 import time
 
 import numpy as np
@@ -41,19 +43,37 @@ def uniform_interval_mesh(comm: MPI.Comm, n: int, length: float):
     return _mesh.create_interval(comm, n, [0.0, length], ghost_mode=_mesh.GhostMode.shared_facet)
 
 
-def mixed_space(mesh, family: str, degree: int, count: int = 2):
+@contextlib.contextmanager
+def jit(timer: dict | None = None):
+    """Time a block that may JIT-compile (into timer['jit']) and keep the C build quiet:
+    the setuptools build behind the JIT configures the root logger at INFO."""
+    t0 = time.perf_counter()
+    previous = logging.root.manager.disable
+    logging.disable(logging.INFO)
+    try:
+        yield
+    finally:
+        logging.disable(previous)
+        if timer is not None:
+            timer["jit"] = timer.get("jit", 0.0) + time.perf_counter() - t0
+
+
+def mixed_space(mesh, family: str, degree: int, count: int = 2, timer: dict | None = None):
     """A mixed space of `count` equal scalar Lagrange (CG or DG) fields."""
     el = ufl.FiniteElement(family, mesh.ufl_cell(), degree)
-    return _fem.FunctionSpace(mesh, ufl.MixedElement([el] * count))
+    with jit(timer):
+        return _fem.FunctionSpace(mesh, ufl.MixedElement([el] * count))
 
 
-def scalar_space(mesh, family: str, degree: int):
-    return _fem.FunctionSpace(mesh, (family, degree))
+def scalar_space(mesh, family: str, degree: int, timer: dict | None = None):
+    with jit(timer):
+        return _fem.FunctionSpace(mesh, (family, degree))
 
 
 def sub_space(W, i: int):
     """(collapsed sub-space, map from its dofs to W's dofs)."""
-    V, dofs = W.sub(i).collapse()
+    with jit():
+        V, dofs = W.sub(i).collapse()
     return V, np.asarray(dofs, dtype=np.int32)
 
 
@@ -78,11 +98,8 @@ def scatter_forward(f) -> None:
 
 def compile_form(ufl_form, timer: dict | None = None):
     """JIT-compile a UFL form once; accumulate the time in timer['jit']."""
-    t0 = time.perf_counter()
-    compiled = _fem.form(ufl_form, jit_params={"cffi_extra_compile_args": ["-O2"]})
-    if timer is not None:
-        timer["jit"] = timer.get("jit", 0.0) + time.perf_counter() - t0
-    return compiled
+    with jit(timer):
+        return _fem.form(ufl_form, jit_params={"cffi_extra_compile_args": ["-O2"]})
 
 
 def create_vector(compiled):
@@ -170,7 +187,8 @@ class SerialXDMF:
         self.mesh = _mesh.create_mesh(MPI.COMM_SELF, cells.astype(np.int64),
                                       vertices_x.reshape(-1, 1), domain)
         self._file.write_mesh(self.mesh)
-        self.space = _fem.FunctionSpace(self.mesh, ("CG", 1))
+        with jit():
+            self.space = _fem.FunctionSpace(self.mesh, ("CG", 1))
         # map: P1 dof -> input vertex index
         dofx = self.space.tabulate_dof_coordinates()[:, 0]
         gidx = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)

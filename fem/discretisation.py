@@ -27,7 +27,7 @@ class Discretisation:
     def __init__(self, cell: OpenCell, mesh, scheme: Scheme, timer: dict):
         self.cell, self.mesh, self.scheme, self.timer = cell, mesh, scheme, timer
         family = "DG" if scheme.family == "dg" else "CG"
-        self.W = compat.mixed_space(mesh, family, scheme.degree)
+        self.W = compat.mixed_space(mesh, family, scheme.degree, timer=timer)
         self.u = compat.function(self.W, "u")
         self.n_owned = compat.owned_size(self.W)
         self.ncells = compat.owned_cells(mesh)

@@ -34,24 +34,32 @@ class RunResult:
 
 
 class Progress:
-    """A one-line progress bar on stderr, from rank 0, at most every 0.5 s."""
+    """Progress on stderr from rank 0: a bar on a terminal (every 0.5 s), else a line per 10%."""
 
     def __init__(self, t_final: float, comm, enabled: bool = True):
         self.t_final, self.enabled = t_final, enabled and comm.rank == 0
-        self.last, self.start = 0.0, time.perf_counter()
+        self.tty = sys.stderr.isatty()
+        self.last, self.start, self.next_tenth = 0.0, time.perf_counter(), 1
 
     def __call__(self, t: float) -> None:
+        if not self.enabled:
+            return
         now = time.perf_counter()
-        if not self.enabled or now - self.last < 0.5:
+        f = min(1.0, t / self.t_final)
+        if not self.tty:
+            if f * 10 >= self.next_tenth:
+                self.next_tenth = int(f * 10) + 1
+                sys.stderr.write(f"progress {100 * f:5.1f}%  t = {t:.6g}  {now - self.start:.1f} s\n")
+            return
+        if now - self.last < 0.5:
             return
         self.last = now
-        f = min(1.0, t / self.t_final)
         bar = "#" * int(30 * f)
         sys.stderr.write(f"\r[{bar:<30}] {100 * f:5.1f}%  t = {t:9.3f}  {now - self.start:6.1f} s")
         sys.stderr.flush()
 
     def done(self) -> None:
-        if self.enabled:
+        if self.enabled and self.tty:
             sys.stderr.write("\r" + " " * 72 + "\r")
             sys.stderr.flush()
 
@@ -67,6 +75,8 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
     folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
     writer = None
     try:
+        log.info("%s: %s, ts %s, CFL %g, to t = %g (%d output times)", scene.name, scene.scheme.label,
+                 scene.scheme.ts, scene.scheme.cfl, times[-1], len(times))
         mesh = compat.interval_mesh(comm, meshing.scene_vertices(scene) if comm.rank == 0 else None)
         disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer)
         disc.set_initial(scene.cell.R0)

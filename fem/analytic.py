@@ -1,6 +1,6 @@
 r"""The seed paper's closed-form avalanche in the open cell, and an independent check.
 
-Notation (seed sections II-III, IV.A, Appendix; errata ``/work/shared/ERRATA.md``):
+Notation (seed sections II-III, IV.A, Appendix; the errata are ``shared/ERRATA.md``):
 v = v_uh, η = θ_max − θ_n, cell 0 ≤ x ≤ L, linear velocity law v(R) = Γ(R + d),
 flux Q(R) = Γ(R²/2 + dR).
 

@@ -71,6 +71,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .model import ConstantVelocity
+
 _EPS = np.finfo(float).eps
 
 
@@ -103,7 +105,17 @@ def _params(cell):
 
 
 def events(cell) -> dict:
-    """Characteristic times and the crest height: t1, t_exit, t2, t_end, R_max."""
+    """Characteristic times and the crest height: t1, t_exit, t2, t_end, R_max.
+
+    Closed forms for the linear and the constant velocity; the characteristics
+    (`Characteristics.events`) for any other velocity law.  Saturated exchange only.
+    """
+    if not cell.model.saturated:
+        raise ValueError("the events are those of the saturated exchange; use cell.saturated_equivalent()")
+    if isinstance(cell.model.velocity, ConstantVelocity):
+        return constant_velocity_events(cell)
+    if not cell.linear:
+        return Characteristics(cell).events()
     d, G, v, eta, L = _params(cell)
     a = d / (eta * v) + 1 / (G * eta)
     t1 = -a + np.sqrt(a * a + 2 * L / (G * eta * v))
@@ -112,6 +124,58 @@ def events(cell) -> dict:
     t_exit = t1 * (1 + v / (G * (R_max + d)))
     t2 = L / v
     return dict(t1=t1, t_exit=t_exit, t2=t2, t_end=t2 + L / (G * d), R_max=R_max)
+
+
+def constant_velocity_events(cell) -> dict:
+    """Constant velocity v₀ (Boutreux et al.): every characteristic moves at v₀.
+
+    The one from (L, 0) amplifies until it meets the uphill front, at
+    t₁ = L/(v₀ + v_uh), carrying R_max = ηLv_uh/(v₀ + v_uh); it leaves at
+    t_exit = L/v₀.  The last grains leave the top at t₂ = L/v_uh and arrive at
+    t_end = t₂ + L/v₀.
+    """
+    v0, v, eta, L = cell.model.velocity.v0, cell.v_uh, cell.eta, cell.L
+    t1 = L / (v0 + v)
+    return dict(t1=t1, t_exit=L / v0, t2=L / v, t_end=L / v + L / v0, R_max=eta * v * L / (v0 + v))
+
+
+def constant_velocity_outflow(cell, t):
+    """The triangle Q(0, t) = v₀R(0, t) of the constant-velocity model.
+
+    Curves from (x₀, 0) arrive at t = x₀/v₀ with R = ηv_uh x₀/(v₀ + v_uh): a linear
+    rise to v₀R_max at t_exit = L/v₀.  Curves from (L, t₀) arrive at t₀ + L/v₀ with
+    R = ηv_uh(L − v_uh t₀)/(v₀ + v_uh): a linear fall to 0 at t_end.
+    """
+    e = constant_velocity_events(cell)
+    v0 = cell.model.velocity.v0
+    t = np.asarray(t, float)
+    rise = t / e["t_exit"]
+    fall = (e["t_end"] - t) / (e["t_end"] - e["t_exit"])
+    shape = np.clip(np.where(t <= e["t_exit"], rise, fall), 0.0, 1.0)
+    return v0 * e["R_max"] * shape
+
+
+def reference(cell):
+    """(R(x, t), h̃(x, t)) of the exact solution for R(x, 0) = 0, or None.
+
+    Saturated exchange only: the closed forms for the linear velocity, the
+    characteristics for any other law.  The interpolated model has no closed form.
+    """
+    if not cell.model.saturated:
+        return None
+    if cell.linear:
+        return (lambda x, t: R_closed(cell, x, t)), (lambda x, t: h_tilde(cell, x, t))
+    ch = Characteristics(cell)
+    return ch.R, (lambda x, t: h_tilde(cell, x, t))
+
+
+def outflow(cell, t):
+    """Exact Q(0, t) for the saturated exchange and any velocity law."""
+    if cell.linear:
+        return outflow_closed(cell, t)
+    if isinstance(cell.model.velocity, ConstantVelocity):
+        return constant_velocity_outflow(cell, t)
+    return Characteristics(cell).outflow(t)
 
 
 def x_uh(cell, t):
@@ -296,3 +360,18 @@ class Characteristics:
     def outflow(self, t):
         """Outflow Q(R(0, t)), vectorised over t."""
         return self.Q(self.R(0.0, t))
+
+    def events(self) -> dict:
+        """t1, t_exit, t2, t_end and R_max from the curve that leaves (L, 0).
+
+        That curve bounds the top region (it is x_dh): it amplifies the longest
+        and carries the crest R_max, which it meets the uphill front with at t1
+        and takes out of the cell at t_exit.  The last grains leave x = L at t2
+        with R = 0 and speed v(0).
+        """
+        s1 = float(self._phase1_end(np.array(self.L), np.array(0.0)))
+        R_max = self.S * s1
+        x1 = self.vuh * s1
+        t2 = self.L / self.vuh
+        return dict(t1=s1, t_exit=s1 + x1 / float(self.v(R_max)), t2=t2,
+                    t_end=t2 + self.L / float(self.v(0.0)), R_max=R_max)

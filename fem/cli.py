@@ -120,17 +120,25 @@ def _run(args) -> int:
 
 def format_table(s: dict) -> str:
     """The table of finite-element against analytic values that `fem run` prints."""
-    a, m = s["analytic"], s["measured"]
+    a, m = s.get("analytic"), s["measured"]
     lines = [f"{s['scene']}: {s['scheme'].upper()}-P{s['degree']}, ts {s['ts']}, CFL {s['cfl']}, "
              f"{s['cells']} cells, {s['steps']} steps, {s['ranks']} rank(s)",
-             f"{'quantity':<24}{'analytic':>14}{'FE':>14}{'rel. diff':>12}"]
-    for name, fe in (("R_max", m["R_max"]), ("t_Qmax ~ t_exit", m["t_Qmax"])):
-        ref = a["R_max"] if name == "R_max" else a["t_exit"]
-        lines.append(f"{name:<24}{ref:>14.6g}{fe:>14.6g}{(fe - ref) / ref:>12.2e}")
+             f"model: velocity {s['model']['velocity']}, exchange {s['model']['exchange']}, R0 = {s['model']['R0']}",
+             f"{'quantity':<24}{'exact':>14}{'FE':>14}{'rel. diff':>12}"]
+    if a:
+        for name, fe, ref in (("R_max", m["R_max"], a["R_max"]), ("t_Qmax ~ t_exit", m["t_Qmax"], a["t_exit"])):
+            lines.append(f"{name:<24}{ref:>14.6g}{fe:>14.6g}{(fe - ref) / ref:>12.2e}")
+    else:
+        lines.append(f"{'R_max (at t, x)':<24}{'-':>14}{m['R_max']:>14.6g}   t = {m['t_R_max']:.5g}, x = {m['x_R_max']:.5g}")
+        lines.append(f"{'t_Qmax':<24}{'-':>14}{m['t_Qmax']:>14.6g}")
     lines.append(f"{'mass balance':<24}{'0':>14}{m['mass_balance']:>14.3e}")
-    lines.append(f"{'t':>10} {'stage':>6} {'rel L1 R':>12} {'rel L1 h~':>12}")
-    for e in s["errors"]:
-        lines.append(f"{e['t']:>10.4f} {e['stage']:>6} {e['rel_l1_R']:>12.3e} {e['rel_l1_h_tilde']:>12.3e}")
+    lines.append(f"{'min R':<24}{'≥ 0':>14}{m['R_min']:>14.3e}")
+    if s["errors"]:
+        lines.append(f"{'t':>10} {'stage':>6} {'rel L1 R':>12} {'rel L1 h~':>12}")
+        for e in s["errors"]:
+            lines.append(f"{e['t']:>10.4f} {e['stage']:>6} {e['rel_l1_R']:>12.3e} {e['rel_l1_h_tilde']:>12.3e}")
+    else:
+        lines.append("no exact solution for this model: no error table (see the model-comparison report)")
     w = s["wall_s"]
     lines.append(f"wall time: JIT {w['jit']:.2f} s, solve {w['solve']:.2f} s, total {w['total']:.2f} s")
     return "\n".join(lines)

@@ -135,6 +135,11 @@ def set_bc_residual(F: PETSc.Vec, bcs, x: PETSc.Vec) -> None:
     _fem_petsc.set_bc(F, list(bcs), x, -1.0)
 
 
+def apply_bc_values(f, bcs) -> None:
+    """Set the Dirichlet dofs of a function to their prescribed values."""
+    _fem_petsc.set_bc(f.vector, list(bcs))
+
+
 def dirichlet_zero(W, i: int, marker):
     """Homogeneous Dirichlet condition on field i of the mixed space W where marker(x)."""
     V, _ = W.sub(i).collapse()

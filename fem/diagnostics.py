@@ -29,6 +29,23 @@ def evaluate(node_x: np.ndarray, nodal: np.ndarray, s: np.ndarray) -> tuple[np.n
     return x, vals
 
 
+def sample(vertex_x: np.ndarray, node_x: np.ndarray, nodal: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Values of a gathered piecewise polynomial at points x (inside [vertex_x[0,0], vertex_x[-1,1]])."""
+    cell = np.clip(np.searchsorted(vertex_x[:, 0], x, side="right") - 1, 0, len(vertex_x) - 1)
+    if nodal.shape[1] == 1:
+        return nodal[cell, 0]
+    nx, vals = node_x[cell], nodal[cell]
+    out = np.zeros_like(x, dtype=float)
+    k = nodal.shape[1]
+    for j in range(k):
+        basis = np.ones_like(out)
+        for m in range(k):
+            if m != j:
+                basis *= (x - nx[:, m]) / (nx[:, j] - nx[:, m])
+        out += vals[:, j] * basis
+    return out
+
+
 def l1_error(vertex_x: np.ndarray, node_x: np.ndarray, nodal: np.ndarray, exact,
              window: tuple[float, float] | None = None) -> tuple[float, float, float]:
     """(∫|u_h − u| dx, ∫|u| dx, max |u_h − u| at the quadrature points) by Gauss quadrature per cell.

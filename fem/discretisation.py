@@ -98,6 +98,8 @@ class Discretisation:
             f = compat.function(V)
             compat.interpolate(f, expr)
             self.u.x.array[dofs] = f.x.array
+        if self.bcs:                     # strong inflow values (R0 > 0 meets R(L) = 0)
+            compat.apply_bc_values(self.u, self.bcs)
         compat.scatter_forward(self.u)
 
     def R_values(self, owned_array: np.ndarray) -> np.ndarray:

@@ -11,7 +11,22 @@ The saturated BCRE system of the seed paper, with h̃ = h − θ_n x:
     ∂R/∂t = ∂Q(R)/∂x + E(R) ∂h̃/∂x           (rolling phase, downhill flux Q)
 
 with the flux Q(R) = ∫₀^R v(z) dz and the characteristic speed v(R) = Q'(R).
-E(R) is the exchange speed: v_uh for the saturated law.
+
+Velocity laws (the flux of the rolling phase):
+
+    linear     v(R) = Γ(R + d),                Q = Γ(R²/2 + dR)               (seed Eq. vdefinitif)
+    constant   v(R) = v₀,                      Q = v₀R                        (Boutreux et al. 1998)
+    power      v(R) = Γd^{1−α}(R + d)^α,       Q = Γd^{1−α}[(R+d)^{α+1} − d^{α+1}]/(α+1)
+
+(the power law is the linear one for α = 1 and a constant velocity Γd for α = 0).
+
+Exchange laws, E(R) = the speed of the uphill wave:
+
+    saturated      E = v_uh                                   (seed Eq. BcrehSature, R ≫ ξ')
+    interpolated   E = γRξ'/(R + ξ') = v_uh R/(R + ξ'),  v_uh = γξ'   (seed IV.C, de Gennes)
+
+The interpolated exchange vanishes with R, so the erosion stops where the rolling
+layer dies out; it needs a seed layer R(x, 0) = R₀ > 0.
 """
 from __future__ import annotations
 
@@ -41,6 +56,35 @@ class LinearVelocity:
 
 
 @dataclass(frozen=True)
+class ConstantVelocity:
+    """Constant velocity v(R) = v₀ (Boutreux, Raphaël, de Gennes 1998)."""
+
+    v0: float
+
+    def speed(self, R):
+        return self.v0 + 0.0 * R
+
+    def flux(self, R):
+        return self.v0 * R
+
+
+@dataclass(frozen=True)
+class PowerLawVelocity:
+    """Power-law velocity v(R) = Γ d^{1−α} (R + d)^α; α = 1 is the linear profile."""
+
+    gamma: float
+    d: float
+    alpha: float
+
+    def speed(self, R):
+        return self.gamma * self.d ** (1.0 - self.alpha) * (R + self.d) ** self.alpha
+
+    def flux(self, R):
+        a1 = self.alpha + 1.0
+        return self.gamma * self.d ** (1.0 - self.alpha) * ((R + self.d) ** a1 - self.d ** a1) / a1
+
+
+@dataclass(frozen=True)
 class SaturatedExchange:
     """Saturated exchange (seed Eq. BcrehSature): ∂h/∂t = v_uh(θ_n − θ)."""
 
@@ -55,12 +99,34 @@ class SaturatedExchange:
 
 
 @dataclass(frozen=True)
+class InterpolatedExchange:
+    """Interpolated exchange E(R) = γRξ'/(R + ξ') with v_uh = γξ' (seed section IV.C)."""
+
+    v_uh: float
+    xi_prime: float
+
+    def rate(self, R):
+        return self.v_uh * R / (R + self.xi_prime)
+
+    def max_rate(self) -> float:
+        return self.v_uh
+
+
+VelocityLaw = LinearVelocity | ConstantVelocity | PowerLawVelocity
+ExchangeLaw = SaturatedExchange | InterpolatedExchange
+
+
+@dataclass(frozen=True)
 class Model:
     """A velocity law, an exchange law and the initial excess slope η = θ_max − θ_n."""
 
-    velocity: LinearVelocity
-    exchange: SaturatedExchange
+    velocity: VelocityLaw
+    exchange: ExchangeLaw
     eta: float
+
+    @property
+    def saturated(self) -> bool:
+        return isinstance(self.exchange, SaturatedExchange)
 
     def flux(self, R):
         return self.velocity.flux(R)
@@ -90,6 +156,15 @@ class OpenCell:
     @property
     def gamma(self) -> float:
         return self.model.velocity.gamma
+
+    @property
+    def linear(self) -> bool:
+        return isinstance(self.model.velocity, LinearVelocity)
+
+    def saturated_equivalent(self) -> "OpenCell":
+        """The same cell with the saturated exchange at the same v_uh (whose events name times)."""
+        m = self.model
+        return OpenCell(Model(m.velocity, SaturatedExchange(m.exchange.v_uh), m.eta), self.L)
 
     @property
     def v_uh(self) -> float:

@@ -70,7 +70,7 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
     t_start = time.perf_counter()
     timer: dict = {}
     cell = scene.open_cell()
-    events = analytic.events(cell)
+    events = analytic.events(cell) if cell.model.saturated else None
     times = scene.output_times()
     folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
     writer = None
@@ -133,34 +133,48 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
         raise
 
 
-def _summary(scene, cell, events, result, rec, stepper, disc, mass_err, wall) -> dict:
-    """summary.json: analytic events, measured figures, per-frame errors, timings."""
-    errs, norms, stages, linf = {"R": [], "h_tilde": []}, {"R": [], "h_tilde": []}, [], []
-    exact = {"R": analytic.R_closed, "h_tilde": analytic.h_tilde}
-    for k, t in enumerate(result.times):
-        stages.append(analytic.stage(cell, t))
-        for name in ("R", "h_tilde"):
-            e, n, emax = diagnostics.l1_error(result.vertex_x, result.node_x, result.frames[name][k],
-                                              lambda x, f=exact[name], t=t: f(cell, x, t))
+def reference_for(scene, cell):
+    """The exact (R, h̃) the run is checked against, or None (interpolated model, R0 > 0)."""
+    if scene.cell.R0 != 0:
+        return None
+    return analytic.reference(cell)
+
+
+def frame_errors(times, vertex_x, node_x, frames, reference, stage) -> list[dict]:
+    """Per output time: absolute and floored-relative L1 errors of R and h̃, L∞ of R."""
+    errs, norms, linf = {"R": [], "h_tilde": []}, {"R": [], "h_tilde": []}, []
+    for k, t in enumerate(times):
+        for name, exact in zip(("R", "h_tilde"), reference):
+            e, n, emax = diagnostics.l1_error(vertex_x, node_x, frames[name][k],
+                                              lambda x, f=exact, t=t: f(x, t))
             errs[name].append(e)
             norms[name].append(n)
             if name == "R":
                 linf.append(emax)
     rel = {n: diagnostics.floored_relative(errs[n], norms[n]) for n in errs}
+    return [{"t": t, "stage": stage(t), "rel_l1_R": rel["R"][k], "rel_l1_h_tilde": rel["h_tilde"][k],
+             "l1_R": errs["R"][k], "l1_h_tilde": errs["h_tilde"][k], "linf_R": linf[k]}
+            for k, t in enumerate(times)]
+
+
+def _summary(scene, cell, events, result, rec, stepper, disc, mass_err, wall) -> dict:
+    """summary.json: analytic events, measured figures, per-frame errors, timings."""
+    reference = reference_for(scene, cell)
+    stage = lambda t: analytic.stage(cell.saturated_equivalent(), t)  # noqa: E731
+    frames = [] if reference is None else frame_errors(result.times, result.vertex_x, result.node_x,
+                                                       result.frames, reference, stage)
     q = np.asarray(rec.Q0)
-    frames = [{"t": t, "stage": s, "rel_l1_R": rel["R"][k], "rel_l1_h_tilde": rel["h_tilde"][k],
-               "l1_R": errs["R"][k], "l1_h_tilde": errs["h_tilde"][k], "linf_R": linf[k]}
-              for k, (t, s) in enumerate(zip(result.times, stages))]
-    return {
+    out = {
         "scene": scene.name,
+        "model": {"velocity": scene.model.velocity, "exchange": scene.model.exchange, "R0": scene.cell.R0},
         "scheme": scene.scheme.family, "degree": scene.scheme.degree, "ts": scene.scheme.ts,
         "cfl": scene.scheme.cfl, "cells": int(len(result.vertex_x)),
         "dofs": int(disc.W.dofmap.index_map.size_global * disc.W.dofmap.index_map_bs),
         "ranks": disc.mesh.comm.size,
         "steps": stepper.steps,
-        "analytic": {k: float(v) for k, v in events.items()},
+        "analytic": {k: float(v) for k, v in events.items()} if events else None,
         "measured": {
-            "R_max": rec.R_max, "t_R_max": rec.t_R_max,
+            "R_max": rec.R_max, "t_R_max": rec.t_R_max, "x_R_max": rec.x_R_max,
             "t_Qmax": float(np.asarray(rec.t)[int(np.argmax(q))]) if len(q) else None,
             "Q_max": float(q.max()) if len(q) else None,
             "mass_balance": mass_err, "outflow_integral": stepper.outflow_method,
@@ -171,3 +185,6 @@ def _summary(scene, cell, events, result, rec, stepper, disc, mass_err, wall) ->
         "errors": frames,
         "wall_s": wall,
     }
+    if events is None:
+        del out["analytic"]
+    return out

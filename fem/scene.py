@@ -3,16 +3,19 @@
 A scene has five sections; every key is optional and takes the default shown::
 
     [model]                 # the physics (fem.model)
-    exchange = "saturated"  # exchange law
-    velocity = "linear"     # v(R) = Γ(R + d)
-    d = 1.0                 # grain size
-    gamma = 1.0             # shear rate Γ
+    exchange = "saturated"  # exchange law: "saturated" | "interpolated" (needs xi_prime, R0 > 0)
+    velocity = "linear"     # "linear" v = Γ(R+d) | "constant" v = v0 | "power" v = Γd^(1−α)(R+d)^α
+    d = 1.0                 # grain size (linear, power)
+    gamma = 1.0             # shear rate Γ (linear, power)
+    v0 = 3.0                # constant velocity (constant)
+    alpha = 1.5             # exponent α ≥ 0 (power)
+    xi_prime = 3.0          # saturation length ξ' (interpolated); γ = v_uh/ξ'
     v_uh = 3.0              # uphill wave speed
     eta = 0.1               # θ_max − θ_n (rad)
 
     [cell]
     L = 1000.0              # cell length
-    R0 = 0.0                # initial rolling layer R(x, 0)
+    R0 = 0.0                # initial rolling layer R(x, 0) (the interpolated model needs R0 > 0)
 
     [mesh]                  # either a uniform/graded interval ...
     cells = 1000
@@ -28,7 +31,8 @@ A scene has five sections; every key is optional and takes the default shown::
     limiter = true          # mass-conserving positivity limiter for R
 
     [output]
-    times = ["t1", "t2"]    # numbers, or expressions of t1, t_exit, t2, t_end
+    times = ["t1", "t2"]    # numbers, or expressions of t1, t_exit, t2, t_end (of the saturated
+                            # exchange with the same velocity law and v_uh)
     fields = true           # write fields.xdmf
 
 Unknown keys, wrong types and non-physical values raise `SceneError` with one
@@ -82,8 +86,15 @@ class ModelSpec:
     velocity: str = "linear"
     d: float = 1.0
     gamma: float = 1.0
+    v0: float = 3.0
+    alpha: float = 1.5
+    xi_prime: float = 3.0
     v_uh: float = 3.0
     eta: float = 0.1
+
+
+MODEL_KEYS = {"linear": {"d", "gamma"}, "constant": {"v0"}, "power": {"d", "gamma", "alpha"},
+              "saturated": set(), "interpolated": {"xi_prime"}}
 
 
 @dataclass(frozen=True)
@@ -117,15 +128,21 @@ class Scene:
     base_dir: str = "."
 
     def open_cell(self):
-        from .model import paper_cell
+        from . import model as M
 
         m = self.model
-        return paper_cell(d=m.d, gamma=m.gamma, v_uh=m.v_uh, eta=m.eta, L=self.cell.L)
+        velocity = {"linear": lambda: M.LinearVelocity(m.gamma, m.d),
+                    "constant": lambda: M.ConstantVelocity(m.v0),
+                    "power": lambda: M.PowerLawVelocity(m.gamma, m.d, m.alpha)}[m.velocity]()
+        exchange = (M.SaturatedExchange(m.v_uh) if m.exchange == "saturated"
+                    else M.InterpolatedExchange(m.v_uh, m.xi_prime))
+        return M.OpenCell(M.Model(velocity, exchange, m.eta), self.cell.L)
 
     def events(self) -> dict:
+        """The events that output times may name: those of the saturated exchange."""
         from . import analytic
 
-        return analytic.events(self.open_cell())
+        return analytic.events(self.open_cell().saturated_equivalent())
 
     def output_times(self) -> list[float]:
         ev = self.events()
@@ -180,27 +197,36 @@ def from_dict(data: dict, name: str = "scene", base_dir: str = ".") -> Scene:
         kwargs = {k: _typed(section, k, v, fields_[k].type) for k, v in raw.items()}
         parts[section] = cls(**kwargs)
     scene = Scene(**parts, name=name, base_dir=base_dir)
+    given = set(data.get("model", {})) - {"exchange", "velocity", "v_uh", "eta"}
+    needed = MODEL_KEYS.get(scene.model.velocity, set()) | MODEL_KEYS.get(scene.model.exchange, set())
+    unused = sorted(given - needed)
+    if unused and scene.model.velocity in MODEL_KEYS and scene.model.exchange in MODEL_KEYS:
+        raise SceneError(f"model key(s) {unused} are not used by velocity = {scene.model.velocity!r} "
+                         f"with exchange = {scene.model.exchange!r}")
     validate(scene)
     return scene
 
 
 def validate(scene: Scene) -> None:
     m, c, me, s, o = scene.model, scene.cell, scene.mesh, scene.scheme, scene.output
-    if m.exchange != "saturated":
-        raise SceneError(f"model.exchange {m.exchange!r} is not available; use 'saturated'")
-    if m.velocity != "linear":
-        raise SceneError(f"model.velocity {m.velocity!r} is not available; use 'linear'")
-    for key in ("d", "gamma", "v_uh"):
+    if m.exchange not in ("saturated", "interpolated"):
+        raise SceneError(f"model.exchange {m.exchange!r} is unknown; use 'saturated' or 'interpolated'")
+    if m.velocity not in ("linear", "constant", "power"):
+        raise SceneError(f"model.velocity {m.velocity!r} is unknown; use 'linear', 'constant' or 'power'")
+    for key in ("d", "gamma", "v0", "xi_prime", "v_uh"):
         if getattr(m, key) <= 0:
             raise SceneError(f"model.{key} must be > 0, got {getattr(m, key)}")
+    if m.alpha < 0:
+        raise SceneError(f"model.alpha must be ≥ 0, got {m.alpha}")
     if not 0 < m.eta < math.pi / 2:
         raise SceneError(f"model.eta must lie in (0, π/2), got {m.eta}")
     if c.L <= 0:
         raise SceneError(f"cell.L must be > 0, got {c.L}")
     if c.R0 < 0:
         raise SceneError(f"cell.R0 must be ≥ 0, got {c.R0}")
-    if c.R0 != 0:
-        raise SceneError("cell.R0 > 0 is not used by the saturated model's analytic stages; keep R0 = 0")
+    if m.exchange == "interpolated" and c.R0 <= 0:
+        raise SceneError("the interpolated model needs a seed layer cell.R0 > 0 (the paper suggests ~10 d); "
+                         "with R0 = 0 nothing moves")
     if me.file is None:
         if me.cells < 1:
             raise SceneError(f"mesh.cells must be ≥ 1, got {me.cells}")

@@ -40,8 +40,10 @@ class StepRecord:
     t: list = field(default_factory=list)
     Q0: list = field(default_factory=list)
     dt: list = field(default_factory=list)
+    R_integral: list = field(default_factory=list)
     R_max: float = 0.0
     t_R_max: float = 0.0
+    x_R_max: float = 0.0
     R_min: float = 0.0
     cfl_max: float = 0.0
     limited_cells: int = 0
@@ -175,6 +177,8 @@ class TimeStepper:
         self.failure: str | None = None
         self.t_end_goal = 0.0
         self.n = disc.n_owned
+        VR, to_W = disc.sub[R_FIELD]
+        self.R_x = compat.dof_x(VR)[to_W < self.n]          # x of each owned R dof, as disc.R_dofs
         self.ts = PETSc.TS().create(comm=self.comm)
         self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         if self.scheme.explicit:
@@ -302,8 +306,11 @@ class TimeStepper:
         rmin = self.comm.allreduce(float(R.min()) if len(R) else np.inf, op=MPI.MIN)
         rec.t.append(t)
         rec.Q0.append(q)
+        rec.R_integral.append(self.disc.integrals(a)[1])
         if rmax > rec.R_max:
+            local = self.R_x[int(np.argmax(R))] if len(R) and R.max() == rmax else -np.inf
             rec.R_max, rec.t_R_max = rmax, t
+            rec.x_R_max = self.comm.allreduce(float(local), op=MPI.MAX)
         rec.R_min = min(rec.R_min, rmin)
 
     def _post_step(self, ts) -> None:

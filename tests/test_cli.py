@@ -51,6 +51,9 @@ BAD_SCENES = {
     "times negative": scene_text(output="times = [-1.0]"),
     "unknown name in a time": scene_text(output='times = ["t3"]'),
     "bad time expression": scene_text(output='times = ["t1 +"]'),
+    "interpolated without a seed layer": scene_text(model='exchange = "interpolated"\nxi_prime = 3.0'),
+    "a key the model does not use": scene_text(model="v0 = 2.0"),
+    "negative power-law exponent": scene_text(model='velocity = "power"\nalpha = -1.0'),
     "missing mesh file": scene_text(mesh='file = "nowhere.msh"'),
     "corrupt mesh file": scene_text(mesh='file = "corrupt.msh"'),
 }

@@ -13,13 +13,18 @@ CASES = {
     "DG-P1 explicit": ["--set", "mesh.cells=300"],
     "DG-P2 explicit": ["--set", "mesh.cells=150", "--set", "scheme.degree=2", "--set", "scheme.cfl=0.3"],
     "SUPG-P1 implicit": ["--set", "mesh.cells=200", "--set", 'scheme.family="supg"', "--set", 'scheme.ts="cn"'],
+    "interpolated DG-P1": ["--scene", "interpolated.toml", "--set", "mesh.cells=300"],
 }
 TIMES = ["--set", 'output.times=["0.5*t1", "t1", "t_exit", "t2", "t2 + 0.2*(t_end - t2)"]']
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_serial_equals_two_ranks(case, tmp_path):
-    args = ["run", OPEN_CELL, "--quiet", *CASES[case], *TIMES]
+    extra = list(CASES[case])
+    scene_file = OPEN_CELL
+    if extra[:1] == ["--scene"]:
+        scene_file, extra = OPEN_CELL.with_name(extra[1]), extra[2:]
+    args = ["run", scene_file, "--quiet", *extra, *TIMES]
     serial = run_cli(*args, "--out", tmp_path / "serial")
     assert serial.returncode == 0, serial.stderr
     parallel = run_cli(*args, "--out", tmp_path / "parallel", ranks=2)

@@ -31,6 +31,7 @@ class RunResult:
     node_x: np.ndarray | None = None                 # (ncells, k)
     outflow_t: np.ndarray | None = None
     outflow_Q0: np.ndarray | None = None
+    R_integral: np.ndarray | None = None             # ∫R dx after every step (with outflow_t)
 
 
 class Progress:
@@ -102,7 +103,8 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
             log.debug("t = %.6g reached after %d steps", t, stepper.steps)
         bar.done()
         final = stepper.state()
-        mass_err = (sum(disc.integrals(final)) + stepper.outflow_integral() - integral0) / integral0
+        outflow_total = stepper.outflow_integral()
+        mass_err = (sum(disc.integrals(final)) + outflow_total - integral0) / integral0
         if writer is not None:
             writer.close()
             writer = None
@@ -112,7 +114,8 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
             lay = layouts["R"]
             result.vertex_x, result.node_x = lay.vertex_x_all, lay.node_x_all
             result.outflow_t, result.outflow_Q0 = np.asarray(rec.t), np.asarray(rec.Q0)
-            summary = _summary(scene, cell, events, result, rec, stepper, disc, mass_err,
+            result.R_integral = np.asarray(rec.R_integral)
+            summary = _summary(scene, cell, events, result, rec, stepper, disc, (mass_err, outflow_total),
                                {"jit": timer.get("jit", 0.0), "solve": solve,
                                 "total": time.perf_counter() - t_start})
         result.summary = comm.bcast(summary, root=0)
@@ -157,8 +160,10 @@ def frame_errors(times, vertex_x, node_x, frames, reference, stage) -> list[dict
             for k, t in enumerate(times)]
 
 
-def _summary(scene, cell, events, result, rec, stepper, disc, mass_err, wall) -> dict:
-    """summary.json: analytic events, measured figures, per-frame errors, timings."""
+def _summary(scene, cell, events, result, rec, stepper, disc, balance, wall) -> dict:
+    """summary.json: analytic events, measured figures, per-frame errors, timings (rank 0 only:
+    nothing here may communicate)."""
+    mass_err, outflow_total = balance
     reference = reference_for(scene, cell)
     stage = lambda t: analytic.stage(cell.saturated_equivalent(), t)  # noqa: E731
     frames = [] if reference is None else frame_errors(result.times, result.vertex_x, result.node_x,
@@ -178,6 +183,7 @@ def _summary(scene, cell, events, result, rec, stepper, disc, mass_err, wall) ->
             "t_Qmax": float(np.asarray(rec.t)[int(np.argmax(q))]) if len(q) else None,
             "Q_max": float(q.max()) if len(q) else None,
             "mass_balance": mass_err, "outflow_integral": stepper.outflow_method,
+            "outflow_total": outflow_total,
             "R_min": rec.R_min, "cfl_max": rec.cfl_max, "limited_cells": rec.limited_cells,
             "negative_mean_cells": stepper.limiter.negative_means if stepper.limiter else 0,
             "redistributed_mass": stepper.limiter.redistributed if stepper.limiter else 0.0,

@@ -1,0 +1,55 @@
+"""The report commands of runs/ regenerate their tables and plots (small versions here)."""
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, REPO / "runs" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_compare_models(tmp_path):
+    rows = {r["model"]: r for r in load("compare_models").main(tmp_path, cells=250)}
+    for f in ("compare.csv", "compare.json", "compare.png"):
+        assert (tmp_path / f).is_file()
+    sat = rows["saturated"]
+    L, eta, R0 = 1000.0, 0.1, 10.0
+    # the saturated heap relaxes everywhere and all grains leave: ∫Q dt = R0 L + ηL²/2
+    assert sat["front_stop"] == L
+    assert sat["outflow_total"] == pytest.approx(R0 * L + 0.5 * eta * L * L, rel=1e-6)
+    inter = [rows[f"interpolated xi'={x:g}"] for x in (1.0, 3.0, 10.0)]
+    # a larger saturation length means weaker erosion: a lower crest, less outflow, an earlier stop
+    assert sat["R_max"] > inter[0]["R_max"] > inter[1]["R_max"] > inter[2]["R_max"]
+    assert inter[2]["outflow_total"] < inter[1]["outflow_total"] < sat["outflow_total"]
+    assert inter[2]["front_stop"] < inter[1]["front_stop"] < L
+    for r in rows.values():
+        assert abs(r["mass_balance"]) <= 1e-10 and r["R_min"] >= -1e-12
+
+
+def test_seed_figures(tmp_path):
+    rows = load("seed_figures").main(tmp_path)
+    assert (tmp_path / "seed_figures.png").is_file()
+    assert {r["figure"] for r in rows} == {"4b", "5b", "6b", "7"}
+    assert max(r["rel_l1_R"] for r in rows if r["rel_l1_R"] is not None) <= 0.01
+    assert max(r["linf_R"] for r in rows if r["figure"] == "7") <= 0.01      # outflow error / peak
+
+
+def test_scaling_small(tmp_path, monkeypatch):
+    mod = load("scaling")
+    monkeypatch.setattr(mod, "LENGTHS", (1e3, 1e4, 3e4))
+    fits = mod.main(tmp_path, cells=300)
+    data = json.loads((tmp_path / "scaling.json").read_text())
+    assert (tmp_path / "scaling.png").is_file() and len(data["runs"]) == 9
+    for alpha, f in fits.items():
+        assert f["max_rel_err_fe"] <= 0.01
+        assert f["fe_exponent_top_decade"] == pytest.approx(f["exact_exponent_top_decade"], abs=0.01)
+        # at large L the exact exponent approaches the seed's 1/(α+1) from above
+        assert f["seed_exponent"] - 1e-9 <= f["exact_exponent_top_decade"] <= f["seed_exponent"] + 0.03
+    assert np.isclose(fits["0"]["exact_exponent_top_decade"], 1.0)

@@ -29,6 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a scene value")
     r.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     r.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
+    r.add_argument("--restart", metavar="DIR", help="continue from DIR/checkpoint.h5 (same scene)")
     v = sub.add_parser("view", help="render the fields of a run folder with pyvista")
     v.add_argument("folder")
     v.add_argument("--png", help="image file (default FOLDER/view.png)")
@@ -38,7 +39,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _split_petsc(argv: list[str]) -> tuple[list[str], list[str]]:
     ours, petsc, i = [], [], 0
-    known = {"--out", "--set", "--overwrite", "--quiet", "--png", "--window", "-h", "--help"}
+    known = {"--out", "--set", "--overwrite", "--quiet", "--restart", "--png", "--window", "-h", "--help"}
     while i < len(argv):
         a = argv[i]
         if a.startswith("-") and not a.startswith("--") and a not in known and len(a) > 2:
@@ -83,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(ours)
     _configure_logging(getattr(args, "quiet", False))
     from .errors import SceneError, SolverError
+    from .run import RunInterrupted
 
     rank0 = _rank() == 0
     try:
@@ -97,9 +99,16 @@ def main(argv: list[str] | None = None) -> int:
         if rank0:
             sys.stderr.write(f"fem: error: {exc}\n")
         return 2
+    except RunInterrupted as exc:
+        if rank0:
+            where = exc.result.out_dir
+            sys.stderr.write(f"fem: interrupted by signal {exc.signum} at t = {exc.t:.6g}"
+                             + (f"; partial results in {where} (summary.json: complete = false); "
+                                f"continue with --restart {where}" if where else "") + "\n")
+        return 128 + exc.signum
     except KeyboardInterrupt:
         if rank0:
-            sys.stderr.write("fem: interrupted; no output was committed\n")
+            sys.stderr.write("fem: interrupted before the time stepping; no output was committed\n")
         return 130
 
 
@@ -111,7 +120,7 @@ def _run(args) -> int:
 
     sc = scene_mod.load(args.scene, args.set)
     out = Path(args.out) if args.out else DEFAULT_OUT / sc.name
-    result = run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet)
+    result = run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet, restart=args.restart)
     if MPI.COMM_WORLD.rank == 0:
         print(format_table(result.summary))
         print(f"outputs in {result.out_dir}")

@@ -36,11 +36,16 @@ class CanonicalLayout:
         self.comm = disc.mesh.comm
         self.degree = disc.scheme.degree
         g = self.comm.gather((self.vertex_x, self.node_x), root=0)
+        left = None
         if self.comm.rank == 0:
             vx = np.concatenate([a for a, _ in g])
             nx = np.concatenate([b for _, b in g])
             self.sort = np.argsort(vx[:, 0])
             self.vertex_x_all, self.node_x_all = vx[self.sort], nx[self.sort]
+            left = self.vertex_x_all[:, 0]
+        # where each owned cell sits in the canonical order (to read canonical data back)
+        left = self.comm.bcast(left, root=0)
+        self.canonical_index = np.searchsorted(left, self.vertex_x[:, 0])
 
     def gather(self, full_array: np.ndarray) -> np.ndarray | None:
         """(ncells_global, k) nodal values sorted by x on rank 0; None elsewhere."""
@@ -48,6 +53,10 @@ class CanonicalLayout:
         if self.comm.rank != 0:
             return None
         return np.concatenate(g)[self.sort]
+
+    def scatter(self, canonical: np.ndarray, full_array: np.ndarray) -> None:
+        """The inverse of gather: write canonical (ncells_global, k) values into this rank's dofs."""
+        full_array[self.cell_W] = canonical[self.canonical_index]
 
     def output_mesh(self) -> tuple[np.ndarray, np.ndarray]:
         """Vertices (2 per sub-cell) and cells of the discontinuous output mesh."""
@@ -128,18 +137,25 @@ class OutputFolder:
         if err:
             raise SceneError(err)
         self.path = Path(tmp)
+        self.committed = False
 
-    def commit(self) -> Path:
+    def target_exists(self) -> bool:
+        return self.comm.bcast(self.target.exists() if self.comm.rank == 0 else None, root=0)
+
+    def commit(self, target: Path | None = None) -> Path:
+        """Rename the finished folder to target (default: the requested one), replacing it."""
+        target = Path(target or self.target)
         if self.comm.rank == 0:
             old = None
-            if self.target.exists():
-                old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
-                self.target.rename(old)
-            self.path.rename(self.target)
+            if target.exists():
+                old = target.with_name(f".{target.name}.old-{os.getpid()}")
+                target.rename(old)
+            self.path.rename(target)
             if old is not None:
                 shutil.rmtree(old)
         self.comm.barrier()
-        return self.target
+        self.committed = True
+        return target
 
     def discard(self) -> None:
         if self.comm.rank == 0:

@@ -1,8 +1,11 @@
 """One run of a scene: build what it needs, step it, compare with the analytic stages, write outputs."""
 from __future__ import annotations
 
+import contextlib
 import logging
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,10 +13,10 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from . import analytic, compat, diagnostics, io, meshing
+from . import analytic, checkpoint, compat, diagnostics, io, meshing
 from .discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
 from .scene import Scene
-from .stepper import TimeStepper
+from .stepper import Interrupted, TimeStepper
 
 log = logging.getLogger(__name__)
 
@@ -65,19 +68,46 @@ class Progress:
             sys.stderr.flush()
 
 
+class RunInterrupted(Exception):
+    """SIGINT/SIGTERM stopped a run; its partial outputs (and a checkpoint) were kept."""
+
+    def __init__(self, signum: int, t: float, result: "RunResult"):
+        super().__init__(f"interrupted by signal {signum} at t = {t:.6g}")
+        self.signum, self.t, self.result = signum, t, result
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stepper):
+    """SIGINT and SIGTERM ask the stepper to stop after the current step (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in previous:
+        signal.signal(sig, lambda signum, frame: stepper.request_stop(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
-        progress: bool = False, comm=MPI.COMM_WORLD) -> RunResult:
-    """Run a scene; with `out`, write fields.xdmf, outflow.csv, summary.json and report.png there."""
+        progress: bool = False, comm=MPI.COMM_WORLD, restart: str | Path | None = None) -> RunResult:
+    """Run a scene; with `out`, write fields.xdmf, outflow.csv, summary.json, report.png and a
+    checkpoint there.  With `restart`, continue from that folder's checkpoint."""
     t_start = time.perf_counter()
     timer: dict = {}
     cell = scene.open_cell()
     events = analytic.events(cell) if cell.model.saturated else None
     times = scene.output_times()
+    ckpt = checkpoint.Checkpoint(Path(restart), scene) if restart is not None else None
     folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
     writer = None
     try:
-        log.info("%s: %s, ts %s, CFL %g, to t = %g (%d output times)", scene.name, scene.scheme.label,
-                 scene.scheme.ts, scene.scheme.cfl, times[-1], len(times))
+        log.info("%s: %s, ts %s, CFL %g, to t = %g (%d output times)%s", scene.name, scene.scheme.label,
+                 scene.scheme.ts, scene.scheme.cfl, times[-1], len(times),
+                 f", restarting at t = {ckpt.t:.6g}" if ckpt else "")
         mesh = compat.interval_mesh(comm, meshing.scene_vertices(scene) if comm.rank == 0 else None)
         disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer)
         disc.set_initial(scene.cell.R0)
@@ -88,19 +118,34 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
             writer = io.FieldWriter(folder.path / "fields.xdmf", layouts)
         integral0 = sum(disc.integrals(stepper.state()))
         result = RunResult(scene, {}, times, frames={n: [] for n in layouts})
-        solve = 0.0
-        for t in times:
-            t0 = time.perf_counter()
-            stepper.advance_to(t)
-            solve += time.perf_counter() - t0
-            stepper.state()
-            gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
+        done = 0
+        if ckpt is not None:
+            ckpt.restore(stepper, layouts, result)
+            done = len(ckpt.frame_times)
             if writer is not None:
-                writer.write(gathered, t)
-            if comm.rank == 0:
-                for n, g in gathered.items():
-                    result.frames[n].append(g)
-            log.debug("t = %.6g reached after %d steps", t, stepper.steps)
+                for k in range(done):
+                    writer.write({n: f[k] if comm.rank == 0 else None for n, f in result.frames.items()}, times[k])
+        solve, stop = 0.0, None
+        with _stop_on_signals(stepper):
+            try:
+                for t in times[done:]:
+                    t0 = time.perf_counter()
+                    stepper.advance_to(t)
+                    solve += time.perf_counter() - t0
+                    stepper.state()
+                    gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
+                    if writer is not None:
+                        writer.write(gathered, t)
+                    if comm.rank == 0:
+                        for n, g in gathered.items():
+                            result.frames[n].append(g)
+                    done += 1
+                    if folder is not None:
+                        checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, t, done)
+            except Interrupted as exc:
+                stop = exc
+                if folder is not None:
+                    checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, exc.t, done)
         bar.done()
         final = stepper.state()
         outflow_total = stepper.outflow_integral()
@@ -109,6 +154,7 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
             writer.close()
             writer = None
         rec = stepper.record
+        result.times = times[:done]
         summary = None
         if comm.rank == 0:
             lay = layouts["R"]
@@ -118,22 +164,45 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
             summary = _summary(scene, cell, events, result, rec, stepper, disc, (mass_err, outflow_total),
                                {"jit": timer.get("jit", 0.0), "solve": solve,
                                 "total": time.perf_counter() - t_start})
+            summary["complete"] = stop is None
+            summary["t_reached"] = float(stepper.ts.getTime())
+            summary["restarted_from"] = str(restart) if restart is not None else None
+            _warn_positivity(summary)
         result.summary = comm.bcast(summary, root=0)
         if folder is not None:
             if comm.rank == 0:
                 io.write_outflow_csv(folder.path / "outflow.csv", rec.t, rec.Q0)
                 io.write_json(folder.path / "summary.json", result.summary)
-                from .report import plot_run
+                if result.times:
+                    from .report import plot_run
 
-                plot_run(result, cell, folder.path / "report.png")
-            result.out_dir = folder.commit()
+                    plot_run(result, cell, folder.path / "report.png")
+            target = folder.target
+            if stop is not None and folder.target_exists():
+                target = folder.target.with_name(folder.target.name + ".interrupted")
+            result.out_dir = folder.commit(target)
+        if stop is not None:
+            raise RunInterrupted(stop.signum, stop.t, result)
         return result
     except BaseException:
         if writer is not None:
             writer.close()
-        if folder is not None:
+        if folder is not None and not folder.committed:
             folder.discard()
         raise
+
+
+POSITIVITY_BOUND = 1e-12   # relative to R_max: what the limiter may leave below 0 (round-off)
+
+
+def _warn_positivity(summary: dict) -> None:
+    """Report positivity violations beyond the stated bound, and mass the limiter moved."""
+    m = summary["measured"]
+    if m["R_min"] < -POSITIVITY_BOUND * max(m["R_max"], 1.0):
+        log.warning("positivity: min R = %.3e is below the bound -%.1e R_max", m["R_min"], POSITIVITY_BOUND)
+    if m["negative_mean_cells"]:
+        log.warning("positivity: %d cell(s) had a negative mean of R; their mass %.3e was taken from the "
+                    "positive cells (mass is conserved)", m["negative_mean_cells"], m["redistributed_mass"])
 
 
 def reference_for(scene, cell):

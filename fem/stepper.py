@@ -78,6 +78,14 @@ def _block_inverse_mass(disc: Discretisation) -> PETSc.Mat:
     return Minv
 
 
+class Interrupted(Exception):
+    """SIGINT or SIGTERM stopped the run after a complete step."""
+
+    def __init__(self, signum: int, t: float):
+        super().__init__(f"signal {signum} at t = {t:.6g}")
+        self.signum, self.t = signum, t
+
+
 class PositivityLimiter:
     """Keeps R ≥ 0 without changing the mass.
 
@@ -175,6 +183,10 @@ class TimeStepper:
         self.progress = progress
         self.limiter = PositivityLimiter(disc) if self.scheme.limiter else None
         self.failure: str | None = None
+        self.stop_signal: int | None = None      # set by a signal handler
+        self.outflow_offset = 0.0                # outflow before a restart (TS quadrature)
+        self._solved = False
+        self.interrupted: int | None = None      # the signal that stopped the run
         self.t_end_goal = 0.0
         self.n = disc.n_owned
         VR, to_W = disc.sub[R_FIELD]
@@ -314,6 +326,10 @@ class TimeStepper:
         rec.R_min = min(rec.R_min, rmin)
 
     def _post_step(self, ts) -> None:
+        signum = self.comm.allreduce(self.stop_signal or 0, op=MPI.MAX)
+        if signum:
+            self.interrupted = signum
+            ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
         X = ts.getSolution()
         a = X.getArray()
         t, dt = ts.getTime(), ts.getTimeStep()
@@ -338,6 +354,36 @@ class TimeStepper:
         if self.progress is not None:
             self.progress(t)
 
+    # -- checkpoints and interrupts ---------------------------------------------------
+    def limiter_counters(self) -> dict:
+        if self.limiter is None:
+            return {}
+        return {"negative_means": self.limiter.negative_means, "redistributed": self.limiter.redistributed}
+
+    def resume(self, t, step, dt_cfl, outflow, record_lists, record_scalars, counters) -> None:
+        """Continue from a checkpoint: the dolfinx function already holds the state."""
+        compat.scatter_forward(self.disc.u)
+        x = self.X.getArray()
+        x[: self.n] = self.disc.u.x.array[: self.n]
+        if self.scheme.explicit and self.owns_outflow:
+            x[self.n] = outflow
+        elif not self.scheme.explicit and self.quadrature:
+            self.outflow_offset = outflow        # a fresh TS quadrature starts from 0
+        self.ts.setTime(t)
+        self.ts.setStepNumber(step)
+        self.dt_cfl = dt_cfl
+        for k, v in record_lists.items():
+            setattr(self.record, k, list(map(float, v)))
+        for k, v in record_scalars.items():
+            setattr(self.record, k, type(getattr(self.record, k))(v))
+        if self.limiter is not None:
+            self.limiter.negative_means = int(counters.get("negative_means", 0))
+            self.limiter.redistributed = float(counters.get("redistributed", 0.0))
+
+    def request_stop(self, signum) -> None:
+        """Called from a signal handler: stop after the current step."""
+        self.stop_signal = signum
+
     # -- driving ---------------------------------------------------------------------
     def advance_to(self, t_goal: float) -> None:
         """Integrate to exactly t_goal (≥ the current time)."""
@@ -348,11 +394,14 @@ class TimeStepper:
         self.ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
         try:
             self.ts.solve(self.X)
+            self._solved = True
             failed = None
         except PETSc.Error as exc:
             failed = exc.ierr
         if self.failure:
             raise SolverError(self.failure)
+        if self.interrupted:
+            raise Interrupted(self.interrupted, self.ts.getTime())
         reason = self.ts.getConvergedReason()
         if failed is not None or reason < 0:
             raise SolverError(self._diagnose(reason, failed))
@@ -391,8 +440,8 @@ class TimeStepper:
             return self.comm.allreduce(float(local), op=MPI.SUM)
         if self.quadrature:
             c = self.ts.getCostIntegral()
-            local = float(c.getArray(readonly=True)[0]) if self.comm.rank == 0 else 0.0
-            return self.comm.allreduce(local, op=MPI.SUM)
+            local = float(c.getArray(readonly=True)[0]) if self.comm.rank == 0 and self._solved else 0.0
+            return self.outflow_offset + self.comm.allreduce(local, op=MPI.SUM)
         t, q = np.asarray(self.record.t), np.asarray(self.record.Q0)
         return float(np.sum(0.5 * (q[1:] + q[:-1]) * np.diff(t)))
 

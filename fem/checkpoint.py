@@ -1,0 +1,106 @@
+"""Checkpoints: the state of a run at an output time (or at an interrupt), to continue it.
+
+`checkpoint.h5` in the output folder holds, in the canonical order of fem.io (cells
+sorted by x, so any number of ranks can read it back):
+
+* the nodal values of h̃ and R, the time, the step number and the next Δt;
+* the cumulative outflow ∫Q dt (the extra state entry of the explicit scheme, or the
+  TS quadrature of the implicit one);
+* the per-step records (t, Q0, ∫R dx) and the running figures (R_max, R_min, ...);
+* every output frame written so far, so a restarted run rewrites a complete fields.xdmf;
+* the scene's physics, mesh and scheme, which a restart must match.
+
+`fem run SCENE --restart DIR` continues from DIR/checkpoint.h5 to the scene's last
+output time; the result equals an uninterrupted run to round-off (one-step methods).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SceneError
+
+NAME = "checkpoint.h5"
+RECORD_LISTS = ("t", "Q0", "dt", "R_integral")
+RECORD_SCALARS = ("R_max", "t_R_max", "x_R_max", "R_min", "cfl_max", "limited_cells")
+
+
+def scene_key(scene) -> str:
+    """What a restart must share with the run it continues."""
+    return json.dumps({k: dataclasses.asdict(getattr(scene, k)) for k in ("model", "cell", "mesh", "scheme")},
+                      sort_keys=True)
+
+
+def save(path: Path, scene, stepper, layouts, result, t: float, complete_frames: int) -> None:
+    """Write the checkpoint (collective; rank 0 writes, atomically)."""
+    import h5py
+
+    disc = stepper.disc
+    stepper.state()
+    fields = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
+    outflow = stepper.outflow_integral()
+    extra = stepper.limiter_counters()
+    if disc.mesh.comm.rank != 0:
+        return
+    tmp = Path(path).with_suffix(".h5.tmp")
+    with h5py.File(tmp, "w") as h5:
+        h5.attrs.update(t=t, step=stepper.steps, dt_cfl=stepper.dt_cfl, outflow=outflow,
+                        scene=scene_key(scene), frames=complete_frames, **extra)
+        for n, v in fields.items():
+            h5[f"state/{n}"] = v
+        for k in RECORD_LISTS:
+            h5[f"record/{k}"] = np.asarray(getattr(stepper.record, k), dtype=float)
+        for k in RECORD_SCALARS:
+            h5["record"].attrs[k] = getattr(stepper.record, k)
+        h5["frames/times"] = np.asarray(result.times[:complete_frames], dtype=float)
+        for n, frames in result.frames.items():
+            for k, f in enumerate(frames[:complete_frames]):
+                h5[f"frames/{n}/{k}"] = f
+    os.replace(tmp, path)
+
+
+class Checkpoint:
+    """A checkpoint read back on every rank."""
+
+    def __init__(self, folder: Path, scene):
+        import h5py
+
+        path = Path(folder) / NAME
+        if not path.is_file():
+            raise SceneError(f"no checkpoint to restart from: {str(path)!r} does not exist")
+        try:
+            with h5py.File(path, "r") as h5:
+                self.attrs = dict(h5.attrs)
+                self.state = {n: np.asarray(h5[f"state/{n}"]) for n in h5["state"]}
+                self.record = {k: list(np.asarray(h5[f"record/{k}"])) for k in RECORD_LISTS}
+                self.record_scalars = {k: h5["record"].attrs[k] for k in RECORD_SCALARS}
+                self.frame_times = list(np.asarray(h5["frames/times"]))
+                self.frames = {n: [np.asarray(h5[f"frames/{n}/{k}"]) for k in range(len(self.frame_times))]
+                               for n in self.state}
+        except (OSError, KeyError) as exc:
+            raise SceneError(f"checkpoint {str(path)!r} is unreadable ({exc})") from None
+        if self.attrs["scene"] != scene_key(scene):
+            raise SceneError(f"checkpoint {str(path)!r} was written by a different model, cell, mesh or "
+                             "scheme; restart with the scene that wrote it")
+        times = scene.output_times()
+        done = len(self.frame_times)
+        if times[:done] != self.frame_times and not np.allclose(times[:done], self.frame_times, rtol=1e-14):
+            raise SceneError("the scene's output times up to the checkpoint differ from the run's")
+        self.t = float(self.attrs["t"])
+        if self.t >= times[-1]:
+            raise SceneError(f"the checkpoint is at t = {self.t:.6g}, at or past the scene's last output time")
+
+    def restore(self, stepper, layouts, result) -> None:
+        """Put the state, time, Δt, outflow and records back into a fresh stepper."""
+        disc = stepper.disc
+        for n, lay in layouts.items():
+            lay.scatter(self.state[n], disc.u.x.array)
+        stepper.resume(self.t, int(self.attrs["step"]), float(self.attrs["dt_cfl"]), float(self.attrs["outflow"]),
+                       self.record, self.record_scalars,
+                       {k: self.attrs[k] for k in ("negative_means", "redistributed") if k in self.attrs})
+        for n in result.frames:
+            result.frames[n] = list(self.frames[n]) if disc.mesh.comm.rank == 0 else []

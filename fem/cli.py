@@ -30,6 +30,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     r.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
     r.add_argument("--restart", metavar="DIR", help="continue from DIR/checkpoint.h5 (same scene)")
+    st = sub.add_parser("stability", help="run the stiff and extreme cases; write stability.csv/.md/.png")
+    st.add_argument("--out", default="results/stability")
+    st.add_argument("--only", nargs="+", metavar="CASE", help="run only these cases")
+    st.add_argument("--quick", action="store_true", help="skip the long cases (dune, v_uh = 0.01, 10⁵ cells)")
+    st.add_argument("--quiet", action="store_true")
     v = sub.add_parser("view", help="render the fields of a run folder with pyvista")
     v.add_argument("folder")
     v.add_argument("--png", help="image file (default FOLDER/view.png)")
@@ -39,7 +44,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def _split_petsc(argv: list[str]) -> tuple[list[str], list[str]]:
     ours, petsc, i = [], [], 0
-    known = {"--out", "--set", "--overwrite", "--quiet", "--restart", "--png", "--window", "-h", "--help"}
+    known = {"--out", "--set", "--overwrite", "--quiet", "--restart", "--png", "--window", "--only", "--quick",
+             "-h", "--help"}
     while i < len(argv):
         a = argv[i]
         if a.startswith("-") and not a.startswith("--") and a not in known and len(a) > 2:
@@ -83,8 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ours, petsc = _split_petsc(argv)
     args = _parser().parse_args(ours)
     _configure_logging(getattr(args, "quiet", False))
-    from .errors import SceneError, SolverError
-    from .run import RunInterrupted
+    from .errors import RunInterrupted, SceneError, SolverError
 
     rank0 = _rank() == 0
     try:
@@ -94,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             PETSc.Options().insertString(" ".join(petsc))
         if args.command == "run":
             return _run(args)
+        if args.command == "stability":
+            return _stability(args)
         return _view(args)
     except (SceneError, SolverError) as exc:
         if rank0:
@@ -151,6 +158,18 @@ def format_table(s: dict) -> str:
     w = s["wall_s"]
     lines.append(f"wall time: JIT {w['jit']:.2f} s, solve {w['solve']:.2f} s, total {w['total']:.2f} s")
     return "\n".join(lines)
+
+
+def _stability(args) -> int:
+    from .stability import run_suite
+
+    rows = run_suite(Path(args.out), args.only, args.quick)
+    if _rank() == 0:
+        from .stability import markdown
+
+        print(markdown(rows))
+        print(f"wrote {args.out}/stability.csv, stability.md, stability.png")
+    return 0
 
 
 def _view(args) -> int:

@@ -105,11 +105,18 @@ class Discretisation:
     def R_values(self, owned_array: np.ndarray) -> np.ndarray:
         return owned_array[self.R_dofs]
 
-    def max_speed(self, owned_array: np.ndarray) -> float:
+    def max_speed(self, owned_array: np.ndarray, dR: float = 0.0) -> float:
+        """Largest characteristic speed, max(E, v(R + dR)) over the cell (v grows with R)."""
         R = self.R_values(owned_array)
-        local = float(np.max(self.cell.model.speed(R))) if len(R) else 0.0
-        vmax = self.mesh.comm.allreduce(local, op=MPI.MAX)
+        local = float(np.max(R)) if len(R) else -np.inf
+        R_top = self.mesh.comm.allreduce(local, op=MPI.MAX)
+        vmax = float(self.cell.model.speed(max(R_top, 0.0) + dR))
         return max(vmax, self.cell.model.exchange.max_rate())
+
+    @property
+    def growth_rate(self) -> float:
+        """dR/dt from the erosion of a heap at θ_max: η v_uh (the predictor of the CFL control)."""
+        return self.cell.eta * self.cell.model.exchange.max_rate()
 
     def outflow_rate_local(self, owned_array: np.ndarray) -> float:
         """Q(R(0)) on the rank that owns the outflow dof, 0 elsewhere."""

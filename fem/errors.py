@@ -1,4 +1,7 @@
-"""The two errors a user can meet; the CLI prints them as one line and exits with 2."""
+"""What a user can meet: bad input or a failed solve (one line, exit 2), or an interrupted run.
+
+This module imports nothing heavy, so `fem view` never loads DOLFINx next to VTK.
+"""
 
 
 class SceneError(ValueError):
@@ -7,3 +10,11 @@ class SceneError(ValueError):
 
 class SolverError(RuntimeError):
     """The time integration failed; the message says where and why."""
+
+
+class RunInterrupted(Exception):
+    """SIGINT/SIGTERM stopped a run; its partial outputs (and a checkpoint) were kept."""
+
+    def __init__(self, signum: int, t: float, result):
+        super().__init__(f"interrupted by signal {signum} at t = {t:.6g}")
+        self.signum, self.t, self.result = signum, t, result

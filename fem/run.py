@@ -16,6 +16,7 @@ from mpi4py import MPI
 from . import analytic, checkpoint, compat, diagnostics, io, meshing
 from .discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
 from .scene import Scene
+from .errors import RunInterrupted
 from .stepper import Interrupted, TimeStepper
 
 log = logging.getLogger(__name__)
@@ -66,14 +67,6 @@ class Progress:
         if self.enabled and self.tty:
             sys.stderr.write("\r" + " " * 72 + "\r")
             sys.stderr.flush()
-
-
-class RunInterrupted(Exception):
-    """SIGINT/SIGTERM stopped a run; its partial outputs (and a checkpoint) were kept."""
-
-    def __init__(self, signum: int, t: float, result: "RunResult"):
-        super().__init__(f"interrupted by signal {signum} at t = {t:.6g}")
-        self.signum, self.t, self.result = signum, t, result
 
 
 @contextlib.contextmanager

@@ -308,7 +308,11 @@ class TimeStepper:
 
     # -- post-step control ------------------------------------------------------------
     def _cfl_dt(self, a: np.ndarray) -> float:
-        return self.scheme.cfl * self.disc.h_min / self.disc.max_speed(a)
+        """Δt = CFL · h_min / v, with v the speed expected at the end of the step: R may grow by
+        η v_uh Δt during it (one fixed-point iteration of the predictor)."""
+        c = self.scheme.cfl * self.disc.h_min
+        dt = c / self.disc.max_speed(a)
+        return c / self.disc.max_speed(a, dR=self.disc.growth_rate * dt)
 
     def _observe(self, t: float, a: np.ndarray) -> None:
         rec = self.record
@@ -345,10 +349,16 @@ class TimeStepper:
         if self.limiter is not None:
             self.record.limited_cells += self.limiter.apply(a[: self.n])
         vmax = self.disc.max_speed(a[: self.n])
-        self.record.cfl_max = max(self.record.cfl_max, dt * vmax / self.disc.h_min)
+        cfl = dt * vmax / self.disc.h_min
+        limit = self.scheme.cfl_limit()
+        if limit is not None and cfl > limit and self.record.cfl_max <= limit:
+            log.warning("explicit CFL %.3g exceeded the stability limit %.3g of %s at step %d, t = %.6g "
+                        "(R grew faster than predicted); the next steps are cut to CFL %.3g",
+                        cfl, limit, self.scheme.label, ts.getStepNumber(), t, self.scheme.cfl)
+        self.record.cfl_max = max(self.record.cfl_max, cfl)
         self.record.dt.append(dt)
         self._observe(t, a[: self.n])
-        self.dt_cfl = self.scheme.cfl * self.disc.h_min / vmax
+        self.dt_cfl = self._cfl_dt(a[: self.n])
         remaining = ts.getMaxTime() - t
         ts.setTimeStep(min(self.dt_cfl, remaining) if remaining > 0 else self.dt_cfl)
         if self.progress is not None:

@@ -16,7 +16,7 @@ from mpi4py import MPI
 from . import analytic, checkpoint, compat, diagnostics, io, meshing
 from .discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
 from .scene import Scene
-from .errors import RunInterrupted
+from .errors import RunInterrupted, SolverError
 from .stepper import Interrupted, TimeStepper
 
 log = logging.getLogger(__name__)
@@ -139,10 +139,14 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
                 stop = exc
                 if folder is not None:
                     checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, exc.t, done)
+            except SolverError as exc:      # keep what was written; the last checkpoint stays good
+                stop = exc
         bar.done()
-        final = stepper.state()
         outflow_total = stepper.outflow_integral()
-        mass_err = (sum(disc.integrals(final)) + outflow_total - integral0) / integral0
+        if isinstance(stop, SolverError):        # the state is not usable: no balance to report
+            mass_err = float("nan")
+        else:
+            mass_err = (sum(disc.integrals(stepper.state())) + outflow_total - integral0) / integral0
         if writer is not None:
             writer.close()
             writer = None
@@ -158,6 +162,7 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
                                {"jit": timer.get("jit", 0.0), "solve": solve,
                                 "total": time.perf_counter() - t_start})
             summary["complete"] = stop is None
+            summary["failure"] = str(stop) if isinstance(stop, SolverError) else None
             summary["t_reached"] = float(stepper.ts.getTime())
             summary["restarted_from"] = str(restart) if restart is not None else None
             _warn_positivity(summary)
@@ -172,8 +177,13 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
                     plot_run(result, cell, folder.path / "report.png")
             target = folder.target
             if stop is not None and folder.target_exists():
-                target = folder.target.with_name(folder.target.name + ".interrupted")
+                suffix = ".failed" if isinstance(stop, SolverError) else ".interrupted"
+                target = folder.target.with_name(folder.target.name + suffix)
             result.out_dir = folder.commit(target)
+        if isinstance(stop, SolverError):
+            where = f"; the output so far is in {result.out_dir} (summary.json: complete = false)" \
+                if result.out_dir else ""
+            raise SolverError(f"{stop}{where}")
         if stop is not None:
             raise RunInterrupted(stop.signum, stop.t, result)
         return result

@@ -113,7 +113,7 @@ def test_petsc_options_reach_the_solver(tmp_path):
                    "--set", 'scheme.ts="cn"', "-snes_max_it", "1")
     assert proc.returncode == 2, proc.stderr
     assert "SNES reason DIVERGED_MAX_IT" in proc.stderr and "TS reason" in proc.stderr
-    assert not (tmp_path / "o").exists()
+    assert summary(tmp_path / "o")["complete"] is False      # partial output kept, marked incomplete
     proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o2", *QUICK, "-ts_type", "beuler")
     assert proc.returncode == 2 and "does not match" in proc.stderr
     proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o3", *QUICK, "-ts_type", "euler")

@@ -1,0 +1,59 @@
+"""The fast parts of `fem stability`: the suite machinery, its verdicts, and the guards.
+
+The long cases (the dune, v_uh = 0.01, 10⁵ cells) run in `fem stability`, not here.
+"""
+import csv
+
+import pytest
+
+from fem import stability
+from conftest import OPEN_CELL, run_cli
+
+FAST = ["eta-0.5", "implicit-cfl-10", "explicit-cfl-1.5", "coarsest-10", "graded-100-both", "interp-xi-100"]
+
+
+def test_suite_on_fast_cases(tmp_path):
+    rows = {r["case"]: r for r in stability.run_suite(tmp_path, only=FAST)}
+    for f in ("stability.csv", "stability.md", "stability.png"):
+        assert (tmp_path / f).is_file()
+    with open(tmp_path / "stability.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == len(FAST)
+    for name in ("eta-0.5", "implicit-cfl-10", "coarsest-10", "graded-100-both"):
+        assert rows[name]["verdict"] == "stable", rows[name]
+        assert rows[name]["max_rel_l1_R"] <= 0.01
+    assert rows["interp-xi-100"]["verdict"] == "stable" and rows["interp-xi-100"]["max_rel_l1_R"] is None
+    stopped = rows["explicit-cfl-1.5"]["verdict"]
+    assert stopped.startswith("stopped:") and "1.5" in stopped and "0.6667" in stopped
+    # Δt follows the CFL number even on 10 cells, where R grows fast within a step
+    assert rows["coarsest-10"]["cfl_max"] <= 1.01 * 0.5
+    assert "| case |" in (tmp_path / "stability.md").read_text()
+
+
+def test_unknown_case_is_refused(tmp_path):
+    proc = run_cli("stability", "--out", tmp_path / "s", "--only", "nope")
+    assert proc.returncode == 2 and "unknown stability case" in proc.stderr
+
+
+def test_positivity_redistribution_is_reported(tmp_path):
+    """The open cell run to t_end meets negative cell means of R just after t2 (the h̃ kink
+    leaves through x = L where R ≈ 0): the run says so and how much mass it moved."""
+    proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o", "--set", 'output.times=["t2 + 0.1*(t_end - t2)"]')
+    assert proc.returncode == 0, proc.stderr
+    assert "WARNING" in proc.stderr and "negative mean of R" in proc.stderr and "mass is conserved" in proc.stderr
+
+
+def test_a_failure_keeps_the_output_written_so_far(tmp_path):
+    """-snes_max_it 1 fails after the first output time: one line, exit 2, and a valid partial folder."""
+    from fem.fields import read_fields
+    from conftest import summary
+
+    out = tmp_path / "o"
+    # the first output time is reached at t = 0 (no step), the second needs Newton steps
+    proc = run_cli("run", OPEN_CELL, "--quiet", "--out", out, "--set", "mesh.cells=50", "--set", 'scheme.family="supg"',
+                   "--set", 'scheme.ts="cn"', "--set", "output.times=[0.0, 10.0]", "-snes_max_it", "1")
+    assert proc.returncode == 2
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "SNES reason" in lines[0] and "complete = false" in lines[0]
+    s = summary(out)
+    assert s["complete"] is False and "SNES reason" in s["failure"]
+    assert read_fields(out)["times"] == [0.0]

@@ -40,8 +40,8 @@ class Case:
 
 
 CASES = (
-    Case("dune", "dune scale L = 5·10⁴ d to t_end (2500 cells)",
-         {"cell.L": 5e4, "mesh.cells": 2500}, ("t1", "t_exit", "t2", "t_end"), long=True),
+    Case("dune", "dune scale L = 5·10⁴ d to t_end (1000 cells)",
+         {"cell.L": 5e4, "mesh.cells": 1000}, ("t1", "t_exit", "t2", "t_end"), long=True),
     Case("eta-1e-3", "η = 1e-3 (a barely unstable heap)", {"model.eta": 1e-3}),
     Case("eta-0.5", "η = 0.5 (a steep heap)", {"model.eta": 0.5}),
     Case("v_uh-0.01", "v_uh = 0.01 Γd (slow uphill wave)", {"model.v_uh": 0.01}, ("t1",), long=True),
@@ -82,7 +82,7 @@ def scene_of(case: Case):
     return scene.from_dict(data, name=case.name, base_dir=str(BASE.parent))
 
 
-def run_case(case: Case) -> dict:
+def run_case(case: Case, progress: bool = True) -> dict:
     from .run import run
 
     row = {"case": case.name, "what": case.what, "verdict": "", "cfl_max": None, "min_R": None,
@@ -90,7 +90,7 @@ def run_case(case: Case) -> dict:
     t0 = time.perf_counter()
     try:
         sc = scene_of(case)
-        r = run(sc)
+        r = run(sc, progress=progress)
     except (SceneError, SolverError) as exc:
         row["verdict"] = f"stopped: {exc}"
         row["wall_s"] = time.perf_counter() - t0

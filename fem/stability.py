@@ -7,7 +7,8 @@ CFL met, min R, the mass-balance error, the largest frame error against the exac
 solution (where one exists) and the wall time.  Verdicts:
 
 * ``stable``: finished, finite, mass balance ≤ 1e-10 (DG; ≤ 1e-3 SUPG), min R ≥ −1e-12 R_max,
-  and, where there is a reference, every frame within 1% (else ``stable, error x``);
+  an explicit CFL that stayed below its limit, a positivity limiter that moved ≤ 1e-6 of the
+  mass, and, where there is a reference, every frame within 1%; otherwise ``stable, <flags>``;
 * ``stopped: <reason>``: refused at set-up or stopped by a guard (non-finite field, PETSc
   divergence, CFL above an explicit limit), with the one-line reason a user sees.
 """
@@ -37,6 +38,7 @@ class Case:
     changes: dict = field(default_factory=dict)   # {"section.key": value}
     times: tuple = ("t1", "t_exit")
     long: bool = False                            # excluded by --quick
+    drains: bool = False                          # must end with ∫R dx ≤ 1e-6 of its peak
 
 
 CASES = (
@@ -45,7 +47,7 @@ CASES = (
     Case("eta-1e-3", "η = 1e-3 (a barely unstable heap)", {"model.eta": 1e-3}),
     Case("eta-0.5", "η = 0.5 (a steep heap)", {"model.eta": 0.5}),
     Case("v_uh-0.01", "v_uh = 0.01 Γd (slow uphill wave)", {"model.v_uh": 0.01}, ("t1",), long=True),
-    Case("v_uh-100", "v_uh = 100 Γd (fast uphill wave)", {"model.v_uh": 100.0}, ("t1", "t_exit", "t2")),
+    Case("v_uh-100", "v_uh = 100 Γd (fast uphill wave; t2 < t_exit)", {"model.v_uh": 100.0}, ("t1", "t2", "t_exit")),
     Case("interp-xi-0.01", "interpolated, ξ' = 0.01 d (stiff switch), R0 = 10",
          {"model.exchange": "interpolated", "model.xi_prime": 0.01, "cell.R0": 10.0, "mesh.cells": 1000}),
     Case("interp-xi-100", "interpolated, ξ' = 100 d (thin BCRE regime), R0 = 10",
@@ -62,7 +64,8 @@ CASES = (
     Case("explicit-cfl-1.5", "DG-P1, SSP-RK3 asked for CFL 1.5 (limit 2/3)", {"scheme.cfl": 1.5}),
     Case("coarsest-10", "10 cells", {"mesh.cells": 10}),
     Case("fine-1e5", "10⁵ cells, to 0.02 t1", {"mesh.cells": 100000}, ("0.02*t1",), long=True),
-    Case("to-3-t_end", "run on to 3 t_end: R ≥ 0 must go to 0, no spurious mass", {}, ("t1", "t_end", "3*t_end")),
+    Case("to-3-t_end", "run on to 3 t_end: R ≥ 0 must go to 0, no spurious mass", {}, ("t1", "t_end", "3*t_end"),
+         drains=True),
     Case("graded-100-top", "mesh graded by 100, small cells at x = L",
          {"mesh.grading": 100.0, "mesh.refine_at": "top"}),
     Case("graded-100-both", "mesh graded by 100, small cells at both ends",
@@ -86,7 +89,8 @@ def run_case(case: Case, progress: bool = True) -> dict:
     from .run import run
 
     row = {"case": case.name, "what": case.what, "verdict": "", "cfl_max": None, "min_R": None,
-           "mass_balance": None, "max_rel_l1_R": None, "final_R_fraction": None, "wall_s": None}
+           "mass_balance": None, "limiter_moved": None, "max_rel_l1_R": None, "final_R_fraction": None,
+           "wall_s": None}
     t0 = time.perf_counter()
     try:
         sc = scene_of(case)
@@ -96,8 +100,9 @@ def run_case(case: Case, progress: bool = True) -> dict:
         row["wall_s"] = time.perf_counter() - t0
         return row
     s, m = r.summary, r.summary["measured"]
+    mass0 = 0.5 * sc.model.eta * sc.cell.L ** 2 + sc.cell.R0 * sc.cell.L
     row.update(cfl_max=m["cfl_max"], min_R=m["R_min"], mass_balance=m["mass_balance"],
-               wall_s=time.perf_counter() - t0)
+               limiter_moved=m["redistributed_mass"] / mass0, wall_s=time.perf_counter() - t0)
     if s["errors"]:
         row["max_rel_l1_R"] = max(e["rel_l1_R"] for e in s["errors"])
     peak = float(np.max(r.R_integral))
@@ -107,6 +112,13 @@ def run_case(case: Case, progress: bool = True) -> dict:
         problems.append(f"mass balance {m['mass_balance']:.1e}")
     if m["R_min"] < -1e-12 * max(m["R_max"], 1.0):
         problems.append(f"min R {m['R_min']:.1e}")
+    limit = sc.scheme.cfl_limit()
+    if limit is not None and m["cfl_max"] > limit:
+        problems.append(f"CFL {m['cfl_max']:.3g} passed the explicit limit {limit:.3g}")
+    if row["limiter_moved"] > 1e-6:
+        problems.append(f"the limiter moved {row['limiter_moved']:.1e} of the mass")
+    if case.drains and row["final_R_fraction"] > 1e-6:
+        problems.append(f"∫R did not drain ({row['final_R_fraction']:.1e} of its peak)")
     if row["max_rel_l1_R"] is not None and row["max_rel_l1_R"] > 0.01:
         problems.append(f"error {row['max_rel_l1_R']:.1e} > 1%")
     row["verdict"] = "stable" if not problems else "stable, " + ", ".join(problems)
@@ -138,12 +150,13 @@ def _fmt(v, spec=".2e"):
 
 
 def markdown(rows) -> str:
-    lines = ["| case | what | verdict | max CFL | min R | mass balance | max rel. L1 of R | ∫R end/peak | wall [s] |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| case | what | verdict | max CFL | min R | mass balance | limiter moved | max rel. L1 of R "
+             "| ∫R end/peak | wall [s] |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         lines.append(f"| {r['case']} | {r['what']} | {r['verdict']} | {_fmt(r['cfl_max'], '.3g')} | "
-                     f"{_fmt(r['min_R'])} | {_fmt(r['mass_balance'])} | {_fmt(r['max_rel_l1_R'])} | "
-                     f"{_fmt(r['final_R_fraction'])} | {_fmt(r['wall_s'], '.1f')} |")
+                     f"{_fmt(r['min_R'])} | {_fmt(r['mass_balance'])} | {_fmt(r['limiter_moved'])} | "
+                     f"{_fmt(r['max_rel_l1_R'])} | {_fmt(r['final_R_fraction'])} | {_fmt(r['wall_s'], '.1f')} |")
     return "\n".join(lines) + "\n"
 
 

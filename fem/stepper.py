@@ -185,6 +185,7 @@ class TimeStepper:
         self.failure: str | None = None
         self.stop_signal: int | None = None      # set by a signal handler
         self.outflow_offset = 0.0                # outflow before a restart (TS quadrature)
+        self.R_rate = 0.0                        # largest ∂R/∂t seen in the stages of a step
         self._solved = False
         self.interrupted: int | None = None      # the signal that stopped the run
         self.t_end_goal = 0.0
@@ -281,6 +282,8 @@ class TimeStepper:
         self.Minv.mult(self.b, self.work)
         f = F.getArray()
         f[: self.n] = self.work.getArray(readonly=True)
+        rates = f[self.disc.R_dofs]
+        self.R_rate = max(self.R_rate, float(np.max(rates))) if len(rates) else self.R_rate
         if self.owns_outflow:
             f[self.n] = self.disc.outflow_rate_local(a)
 
@@ -309,10 +312,13 @@ class TimeStepper:
     # -- post-step control ------------------------------------------------------------
     def _cfl_dt(self, a: np.ndarray) -> float:
         """Δt = CFL · h_min / v, with v the speed expected at the end of the step: R may grow by
-        η v_uh Δt during it (one fixed-point iteration of the predictor)."""
+        r Δt during it, r = max(η v_uh, the largest ∂R/∂t of the last step's stages)
+        (one fixed-point iteration of the predictor)."""
         c = self.scheme.cfl * self.disc.h_min
+        rate = max(self.disc.growth_rate, self.comm.allreduce(self.R_rate, op=MPI.MAX))
+        self.R_rate = 0.0
         dt = c / self.disc.max_speed(a)
-        return c / self.disc.max_speed(a, dR=self.disc.growth_rate * dt)
+        return c / self.disc.max_speed(a, dR=rate * dt)
 
     def _observe(self, t: float, a: np.ndarray) -> None:
         rec = self.record

@@ -357,6 +357,13 @@ class TimeStepper:
         vmax = self.disc.max_speed(a[: self.n])
         cfl = dt * vmax / self.disc.h_min
         limit = self.scheme.cfl_limit()
+        if limit is not None and cfl > 2.0 * limit:
+            self.failure = (f"explicit CFL {cfl:.3g} at step {ts.getStepNumber()}, t = {t:.6g}, dt = {dt:.3g} is more "
+                            f"than twice the stability limit {limit:.3g} of {self.scheme.label} {self.scheme.ts}: "
+                            f"R grew faster than the step could follow (a stiff exchange or an unresolved "
+                            f"boundary layer); refine the mesh or use an implicit ts")
+            ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
+            return
         if limit is not None and cfl > limit and self.record.cfl_max <= limit:
             log.warning("explicit CFL %.3g exceeded the stability limit %.3g of %s at step %d, t = %.6g "
                         "(R grew faster than predicted); the next steps are cut to CFL %.3g",

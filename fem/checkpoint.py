@@ -37,15 +37,20 @@ def scene_key(scene) -> str:
 
 def save(path: Path, scene, stepper, layouts, result, t: float, complete_frames: int) -> None:
     """Write the checkpoint (collective; rank 0 writes, atomically)."""
-    import h5py
-
     disc = stepper.disc
     stepper.state()
     fields = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
     outflow = stepper.outflow_integral()
     extra = stepper.limiter_counters()
-    if disc.mesh.comm.rank != 0:
-        return
+    from .io import on_rank0
+
+    on_rank0(disc.mesh.comm, str(path), _write, Path(path), scene, stepper, fields, outflow, extra, result,
+             t, complete_frames)
+
+
+def _write(path, scene, stepper, fields, outflow, extra, result, t, complete_frames) -> None:
+    import h5py
+
     tmp = Path(path).with_suffix(".h5.tmp")
     with h5py.File(tmp, "w") as h5:
         h5.attrs.update(t=t, step=stepper.steps, dt_cfl=stepper.dt_cfl, outflow=outflow,
@@ -81,6 +86,9 @@ class Checkpoint:
                 self.frame_times = list(np.asarray(h5["frames/times"]))
                 self.frames = {n: [np.asarray(h5[f"frames/{n}/{k}"]) for k in range(len(self.frame_times))]
                                for n in self.state}
+            for key in ("scene", "t", "step", "dt_cfl", "outflow"):
+                if key not in self.attrs:
+                    raise KeyError(key)
         except (OSError, KeyError) as exc:
             raise SceneError(f"checkpoint {str(path)!r} is unreadable ({exc})") from None
         if self.attrs["scene"] != scene_key(scene):
@@ -88,11 +96,14 @@ class Checkpoint:
                              "scheme; restart with the scene that wrote it")
         times = scene.output_times()
         done = len(self.frame_times)
-        if times[:done] != self.frame_times and not np.allclose(times[:done], self.frame_times, rtol=1e-14):
-            raise SceneError("the scene's output times up to the checkpoint differ from the run's")
         self.t = float(self.attrs["t"])
-        if self.t >= times[-1]:
-            raise SceneError(f"the checkpoint is at t = {self.t:.6g}, at or past the scene's last output time")
+        if len(times) <= done:
+            raise SceneError(f"the checkpoint already holds all {done} output times of the scene; nothing to continue")
+        if not np.allclose(times[:done], self.frame_times, rtol=1e-14, atol=0.0):
+            raise SceneError("the scene's output times up to the checkpoint differ from the run's")
+        if times[done] < self.t * (1 - 1e-14):
+            raise SceneError(f"the scene's output time {times[done]:.6g} lies before the checkpoint "
+                             f"(t = {self.t:.6g}); add no output times before it")
 
     def restore(self, stepper, layouts, result) -> None:
         """Put the state, time, Δt, outflow and records back into a fresh stepper."""

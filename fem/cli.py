@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             where = exc.result.out_dir
             sys.stderr.write(f"fem: interrupted by signal {exc.signum} at t = {exc.t:.6g}"
                              + (f"; partial results in {where} (summary.json: complete = false); "
-                                f"continue with --restart {where}" if where else "") + "\n")
+                                f"continue with --restart {where} --out NEW_FOLDER" if where else "") + "\n")
         return 128 + exc.signum
     except KeyboardInterrupt:
         if rank0:

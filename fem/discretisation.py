@@ -40,9 +40,9 @@ class Discretisation:
         self.outflow_dof = self._outflow_dof()  # empty except on the rank that owns x = 0
         self.bcs = []
         if scheme.family == "supg":
-            L = cell.L
-            self.bcs = [compat.dirichlet_zero(self.W, H_TILDE, lambda x: np.isclose(x[0], 0.0)),
-                        compat.dirichlet_zero(self.W, R_FIELD, lambda x: np.isclose(x[0], L))]
+            L, tol = cell.L, 1e-6 * self.h_min   # only the boundary node, on any graded mesh
+            self.bcs = [compat.dirichlet_zero(self.W, H_TILDE, lambda x: np.abs(x[0]) < tol),
+                        compat.dirichlet_zero(self.W, R_FIELD, lambda x: np.abs(x[0] - L) < tol)]
         w = ufl.TestFunction(self.W)
         # ∫φ_j dx of every owned dof: exact integrals and cell means of both fields
         self.weights = self._vector_array((ufl.split(w)[H_TILDE] + ufl.split(w)[R_FIELD]) * ufl.dx)
@@ -59,7 +59,7 @@ class Discretisation:
         (the vertex node for degree ≥ 1, the cell value for DG-P0)."""
         VR, to_W = self.sub[R_FIELD]
         xv = compat.cell_vertex_x(self.mesh, self.ncells)
-        first = np.flatnonzero(np.isclose(xv[:, 0], 0.0))
+        first = np.flatnonzero(xv[:, 0] == 0.0)
         if len(first) == 0:
             return np.zeros(0, dtype=np.int32)
         dofs = compat.cell_dofs(VR, self.ncells)[first[0]]

@@ -22,6 +22,22 @@ import numpy as np
 from . import compat
 
 
+def on_rank0(comm, what: str, fn, *args) -> None:
+    """Run a file-system action on rank 0; an OSError there becomes a SceneError on every rank
+    (so the other ranks never wait in a collective that rank 0 has left)."""
+    err = None
+    if comm.rank == 0:
+        try:
+            fn(*args)
+        except OSError as exc:
+            err = f"cannot write {what}: {exc.strerror or exc}"
+    err = comm.bcast(err, root=0)
+    if err:
+        from .errors import SceneError
+
+        raise SceneError(err)
+
+
 class CanonicalLayout:
     """How to turn one field of a distributed state into sorted cells on rank 0."""
 
@@ -83,13 +99,16 @@ class FieldWriter:
         self.layouts = layouts
         self.comm = next(iter(layouts.values())).comm
         self.xdmf = None
-        if self.comm.rank == 0:
-            x, cells = next(iter(layouts.values())).output_mesh()
-            self.xdmf = compat.SerialXDMF(str(path), x, cells)
+        on_rank0(self.comm, str(path), self._open, path)
+
+    def _open(self, path: Path) -> None:
+        x, cells = next(iter(self.layouts.values())).output_mesh()
+        self.xdmf = compat.SerialXDMF(str(path), x, cells)
 
     def write(self, gathered: dict[str, np.ndarray | None], t: float) -> None:
-        if self.comm.rank != 0:
-            return
+        on_rank0(self.comm, "fields.xdmf", self._write, gathered, t)
+
+    def _write(self, gathered, t) -> None:
         for name, nodal in gathered.items():
             self.xdmf.write(name, self.layouts[name].output_values(nodal), t)
 
@@ -107,8 +126,19 @@ def write_outflow_csv(path: Path, t, q) -> None:
             w.writerow([repr(float(a)), repr(float(b))])
 
 
+def _finite(obj):
+    """NaN and ±inf become null: summary.json stays strict JSON."""
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def write_json(path: Path, data: dict) -> None:
-    path.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+    path.write_text(json.dumps(_finite(data), indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
 class OutputFolder:

@@ -16,7 +16,7 @@ from mpi4py import MPI
 from . import analytic, checkpoint, compat, diagnostics, io, meshing
 from .discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
 from .scene import Scene
-from .errors import RunInterrupted, SolverError
+from .errors import RunInterrupted, SceneError, SolverError
 from .stepper import Interrupted, TimeStepper
 
 log = logging.getLogger(__name__)
@@ -69,20 +69,45 @@ class Progress:
             sys.stderr.flush()
 
 
+def _vertices_on_rank0(scene, comm):
+    """The mesh vertices, built (or read) on rank 0; an error there is raised on every rank."""
+    err, x = None, None
+    if comm.rank == 0:
+        try:
+            x = meshing.scene_vertices(scene)
+        except SceneError as exc:
+            err = str(exc)
+    err = comm.bcast(err, root=0)
+    if err:
+        raise SceneError(err)
+    return x
+
+
+class StopFlag:
+    """The signal (SIGINT/SIGTERM) that asked the run to stop, if any."""
+
+    signum: int | None = None
+
+
 @contextlib.contextmanager
-def _stop_on_signals(stepper):
-    """SIGINT and SIGTERM ask the stepper to stop after the current step (main thread only)."""
+def _stop_on_signals(flag: StopFlag):
+    """For the whole run, SIGINT and SIGTERM only set the flag (main thread only): the stepper
+    stops after the current step, and a signal after the last step lets the run finish."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def handler(signum, frame):
+        flag.signum = signum
+
     for sig in previous:
-        signal.signal(sig, lambda signum, frame: stepper.request_stop(signum))
+        signal.signal(sig, handler)
     try:
         yield
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
 def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
@@ -95,17 +120,23 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
     events = analytic.events(cell) if cell.model.saturated else None
     times = scene.output_times()
     ckpt = checkpoint.Checkpoint(Path(restart), scene) if restart is not None else None
+    flag = StopFlag()
+    with _stop_on_signals(flag):
+        return _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times)
+
+
+def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times):
     folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
     writer = None
     try:
         log.info("%s: %s, ts %s, CFL %g, to t = %g (%d output times)%s", scene.name, scene.scheme.label,
                  scene.scheme.ts, scene.scheme.cfl, times[-1], len(times),
                  f", restarting at t = {ckpt.t:.6g}" if ckpt else "")
-        mesh = compat.interval_mesh(comm, meshing.scene_vertices(scene) if comm.rank == 0 else None)
+        mesh = compat.interval_mesh(comm, _vertices_on_rank0(scene, comm))
         disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer)
         disc.set_initial(scene.cell.R0)
         bar = Progress(times[-1], comm, progress)
-        stepper = TimeStepper(disc, progress=bar)
+        stepper = TimeStepper(disc, progress=bar, stop_flag=flag)
         layouts = {FIELD_NAMES[i]: io.CanonicalLayout(disc, i) for i in (H_TILDE, R_FIELD)}
         if folder is not None and scene.output.fields:
             writer = io.FieldWriter(folder.path / "fields.xdmf", layouts)
@@ -119,28 +150,27 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
                 for k in range(done):
                     writer.write({n: f[k] if comm.rank == 0 else None for n, f in result.frames.items()}, times[k])
         solve, stop = 0.0, None
-        with _stop_on_signals(stepper):
-            try:
-                for t in times[done:]:
-                    t0 = time.perf_counter()
-                    stepper.advance_to(t)
-                    solve += time.perf_counter() - t0
-                    stepper.state()
-                    gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
-                    if writer is not None:
-                        writer.write(gathered, t)
-                    if comm.rank == 0:
-                        for n, g in gathered.items():
-                            result.frames[n].append(g)
-                    done += 1
-                    if folder is not None:
-                        checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, t, done)
-            except Interrupted as exc:
-                stop = exc
+        try:
+            for t in times[done:]:
+                t0 = time.perf_counter()
+                stepper.advance_to(t)
+                solve += time.perf_counter() - t0
+                stepper.state()
+                gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
+                if writer is not None:
+                    writer.write(gathered, t)
+                if comm.rank == 0:
+                    for n, g in gathered.items():
+                        result.frames[n].append(g)
+                done += 1
                 if folder is not None:
-                    checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, exc.t, done)
-            except SolverError as exc:      # keep what was written; the last checkpoint stays good
-                stop = exc
+                    checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, t, done)
+        except Interrupted as exc:
+            stop = exc
+            if folder is not None:
+                checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, exc.t, done)
+        except SolverError as exc:      # keep what was written; the last checkpoint stays good
+            stop = exc
         bar.done()
         outflow_total = stepper.outflow_integral()
         if isinstance(stop, SolverError):        # the state is not usable: no balance to report
@@ -168,13 +198,7 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
             _warn_positivity(summary)
         result.summary = comm.bcast(summary, root=0)
         if folder is not None:
-            if comm.rank == 0:
-                io.write_outflow_csv(folder.path / "outflow.csv", rec.t, rec.Q0)
-                io.write_json(folder.path / "summary.json", result.summary)
-                if result.times:
-                    from .report import plot_run
-
-                    plot_run(result, cell, folder.path / "report.png")
+            io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, rec, cell)
             target = folder.target
             if stop is not None and folder.target_exists():
                 suffix = ".failed" if isinstance(stop, SolverError) else ".interrupted"
@@ -193,6 +217,15 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
         if folder is not None and not folder.committed:
             folder.discard()
         raise
+
+
+def _write_outputs(path: Path, result: RunResult, rec, cell) -> None:
+    io.write_outflow_csv(path / "outflow.csv", rec.t, rec.Q0)
+    io.write_json(path / "summary.json", result.summary)
+    if result.times:
+        from .report import plot_run
+
+        plot_run(result, cell, path / "report.png")
 
 
 POSITIVITY_BOUND = 1e-12   # relative to R_max: what the limiter may leave below 0 (round-off)

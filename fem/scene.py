@@ -44,6 +44,8 @@ import ast
 import math
 import operator
 import tomllib
+
+import numpy as np
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -77,6 +79,7 @@ class Scheme:
         return f"{self.family.upper()}-P{self.degree}"
 
 
+MAX_CELLS = 10_000_000
 IMPLICIT_TS = ("cn", "beuler", "theta", "bdf", "arkimex", "rosw", "alpha", "glle")
 
 
@@ -228,8 +231,8 @@ def validate(scene: Scene) -> None:
         raise SceneError("the interpolated model needs a seed layer cell.R0 > 0 (the paper suggests ~10 d); "
                          "with R0 = 0 nothing moves")
     if me.file is None:
-        if me.cells < 1:
-            raise SceneError(f"mesh.cells must be ≥ 1, got {me.cells}")
+        if not 1 <= me.cells <= MAX_CELLS:
+            raise SceneError(f"mesh.cells must lie in [1, {MAX_CELLS}], got {me.cells}")
         if me.grading < 1:
             raise SceneError(f"mesh.grading must be ≥ 1, got {me.grading}")
         if me.refine_at not in ("top", "bottom", "both"):
@@ -251,7 +254,18 @@ def validate(scene: Scene) -> None:
                          f"{s.ts} with DG-P{s.degree}; lower it or use an implicit ts")
     if not o.times:
         raise SceneError("output.times is empty")
-    scene.output_times()
+    try:
+        scene.output_times()
+    except SceneError:
+        raise
+    except (ArithmeticError, ValueError) as exc:       # e.g. an overflowing power law
+        raise SceneError(f"the model's events cannot be computed with these values ({exc})") from None
+    if me.file is None:
+        from .meshing import graded_vertices
+
+        x = graded_vertices(c.L, min(me.cells, 10**6), me.grading, me.refine_at)
+        if not np.all(np.diff(x) > 1e-12 * c.L):
+            raise SceneError(f"mesh.grading = {me.grading} with {me.cells} cells makes cells of zero length")
 
 
 def evaluate_time(expr, events: dict) -> float:
@@ -265,7 +279,7 @@ def evaluate_time(expr, events: dict) -> float:
             value = float(_eval(ast.parse(expr, mode="eval").body, events))
         except SceneError:
             raise
-        except (SyntaxError, TypeError, ZeroDivisionError) as exc:
+        except (SyntaxError, TypeError, ArithmeticError, RecursionError, ValueError) as exc:
             raise SceneError(f"output time {expr!r} is not a valid expression ({exc.__class__.__name__})") from None
     else:
         raise SceneError(f"output time {expr!r} must be a number or a string")

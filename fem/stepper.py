@@ -113,6 +113,7 @@ class PositivityLimiter:
             self.mean_w = wts / wts.sum(axis=1, keepdims=True)
         self.negative_means = 0      # cells whose mean was negative (count over all steps)
         self.redistributed = 0.0     # mass moved to make those cells zero
+        self.unfixable = 0           # steps where ∫R dx itself was negative
 
     def apply(self, a: np.ndarray) -> int:
         """Limit the owned array in place; return the number of limited cells."""
@@ -148,11 +149,13 @@ class PositivityLimiter:
             self.redistributed += -deficit
             vals[negative] = 0.0
             if positive > 0.0:
-                vals[~negative] *= (positive + deficit) / positive
+                vals[~negative] *= max(positive + deficit, 0.0) / positive
+            if positive + deficit < 0.0:
+                self.unfixable += 1      # ∫R < 0 overall: not conservable, reported
             a[self.cell_R] = vals
         else:
             a[self.cell_R[fix]] = vals[fix]
-        return int(np.count_nonzero(fix | negative))
+        return comm.allreduce(int(np.count_nonzero(fix | negative)), op=MPI.SUM)
 
     def _apply_cg(self, a: np.ndarray) -> int:
         comm = self.disc.mesh.comm
@@ -175,7 +178,7 @@ class PositivityLimiter:
 class TimeStepper:
     """One petsc4py TS for a discretisation, advanced from output time to output time."""
 
-    def __init__(self, disc: Discretisation, progress=None):
+    def __init__(self, disc: Discretisation, progress=None, stop_flag=None):
         self.disc = disc
         self.scheme = disc.scheme
         self.comm = disc.mesh.comm
@@ -183,9 +186,10 @@ class TimeStepper:
         self.progress = progress
         self.limiter = PositivityLimiter(disc) if self.scheme.limiter else None
         self.failure: str | None = None
-        self.stop_signal: int | None = None      # set by a signal handler
+        self.stop_flag = stop_flag               # .signum is set by a signal handler
         self.outflow_offset = 0.0                # outflow before a restart (TS quadrature)
         self.R_rate = 0.0                        # largest ∂R/∂t seen in the stages of a step
+        self.t_prev = 0.0
         self._solved = False
         self.interrupted: int | None = None      # the signal that stopped the run
         self.t_end_goal = 0.0
@@ -202,7 +206,11 @@ class TimeStepper:
         self.ts.setMaxSteps(10**9)
         self.ts.setTime(0.0)
         self.ts.setPostStep(self._post_step)
-        self.ts.setFromOptions()
+        try:
+            self.ts.setFromOptions()
+        except PETSc.Error as exc:
+            raise SolverError(f"the PETSc options were not accepted (PETSc error {exc.ierr}); "
+                              "check -ts_type, -ts_ssp_type, -snes_type, ...") from None
         chosen = self.ts.getType()
         if (chosen in ("ssp", "euler", "rk")) != self.scheme.explicit:
             raise SolverError(f"PETSc option -ts_type {chosen} does not match the scene's scheme.ts = "
@@ -336,13 +344,15 @@ class TimeStepper:
         rec.R_min = min(rec.R_min, rmin)
 
     def _post_step(self, ts) -> None:
-        signum = self.comm.allreduce(self.stop_signal or 0, op=MPI.MAX)
+        signum = self.comm.allreduce((self.stop_flag.signum if self.stop_flag else None) or 0, op=MPI.MAX)
         if signum:
             self.interrupted = signum
             ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
         X = ts.getSolution()
         a = X.getArray()
-        t, dt = ts.getTime(), ts.getTimeStep()
+        t = ts.getTime()
+        dt = t - self.t_prev                     # the step just taken (getTimeStep is the next one)
+        self.t_prev = t
         finite = self.comm.allreduce(bool(np.all(np.isfinite(a))), op=MPI.LAND)
         if not finite:
             bad = [name for name, idx in (("h_tilde", self.disc.h_dofs), ("R", self.disc.R_dofs))
@@ -393,6 +403,7 @@ class TimeStepper:
         elif not self.scheme.explicit and self.quadrature:
             self.outflow_offset = outflow        # a fresh TS quadrature starts from 0
         self.ts.setTime(t)
+        self.t_prev = t
         self.ts.setStepNumber(step)
         self.dt_cfl = dt_cfl
         for k, v in record_lists.items():
@@ -402,10 +413,6 @@ class TimeStepper:
         if self.limiter is not None:
             self.limiter.negative_means = int(counters.get("negative_means", 0))
             self.limiter.redistributed = float(counters.get("redistributed", 0.0))
-
-    def request_stop(self, signum) -> None:
-        """Called from a signal handler: stop after the current step."""
-        self.stop_signal = signum
 
     # -- driving ---------------------------------------------------------------------
     def advance_to(self, t_goal: float) -> None:

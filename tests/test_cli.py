@@ -54,6 +54,10 @@ BAD_SCENES = {
     "interpolated without a seed layer": scene_text(model='exchange = "interpolated"\nxi_prime = 3.0'),
     "a key the model does not use": scene_text(model="v0 = 2.0"),
     "negative power-law exponent": scene_text(model='velocity = "power"\nalpha = -1.0'),
+    "an overflowing power law": scene_text(model='velocity = "power"\nd = 0.01\nalpha = 200.0'),
+    "an overflowing output time": scene_text(output='times = ["1%s"]' % ("0" * 400)),
+    "a grading that makes empty cells": scene_text(mesh="cells = 2\ngrading = 1e17"),
+    "too many cells": scene_text(mesh="cells = 1099511627776"),
     "missing mesh file": scene_text(mesh='file = "nowhere.msh"'),
     "corrupt mesh file": scene_text(mesh='file = "corrupt.msh"'),
 }
@@ -118,6 +122,33 @@ def test_petsc_options_reach_the_solver(tmp_path):
     assert proc.returncode == 2 and "does not match" in proc.stderr
     proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o3", *QUICK, "-ts_type", "euler")
     assert proc.returncode == 2 and "CFL" in proc.stderr
+
+
+def test_bad_petsc_option(tmp_path):
+    proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o", *QUICK, "-ts_ssp_type", "nonsense")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and "PETSc options" in lines[0], proc.stderr
+
+
+def test_bad_mesh_file_under_mpi_fails_cleanly(tmp_path):
+    """Rank 0 reads the mesh: its error must reach every rank (no deadlock, one line)."""
+    (tmp_path / "corrupt.msh").write_text("$MeshFormat\nnot a mesh\n")
+    path = write(tmp_path, scene_text(mesh='file = "corrupt.msh"'))
+    proc = run_cli("run", path, "--out", tmp_path / "o", "--quiet", ranks=2, timeout=120)
+    assert proc.returncode != 0 and "cannot be read" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_supg_inflow_condition_holds_only_at_the_boundary_node():
+    """On a mesh refined by 1000 at x = L, R = 0 is imposed on the x = L node only."""
+    from mpi4py import MPI
+
+    from fem import compat, meshing
+    from fem.discretisation import Discretisation
+
+    sc = small_scene(cells=1000, family="supg", ts="cn")
+    x = meshing.graded_vertices(sc.cell.L, 1000, 1000.0, "top")
+    disc = Discretisation(sc.open_cell(), compat.interval_mesh(MPI.COMM_WORLD, x), sc.scheme, {})
+    assert [len(bc.dof_indices()[0]) for bc in disc.bcs] == [1, 1]
 
 
 def test_nan_is_caught_in_the_step_it_appears():

@@ -63,6 +63,12 @@ def test_restart_refuses_a_different_scene_or_no_checkpoint(tmp_path):
     assert other.returncode == 2 and "different model" in other.stderr and "Traceback" not in other.stderr
     none = run_cli("run", OPEN_CELL, *SMALL, "--set", FULL, "--out", tmp_path / "o2", "--restart", tmp_path)
     assert none.returncode == 2 and "no checkpoint" in none.stderr
+    fewer = run_cli("run", OPEN_CELL, *SMALL, "--set", 'output.times=["0.5*t1"]', "--out", tmp_path / "o3",
+                    "--restart", tmp_path / "half")
+    assert fewer.returncode == 2 and "nothing to continue" in fewer.stderr and "Traceback" not in fewer.stderr
+    earlier = run_cli("run", OPEN_CELL, *SMALL, "--set", 'output.times=["0.5*t1", "t1", "0.9*t1", "t2"]',
+                      "--out", tmp_path / "o4", "--restart", tmp_path / "half")
+    assert earlier.returncode == 2 and "Traceback" not in earlier.stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

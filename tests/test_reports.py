@@ -16,7 +16,8 @@ def load(name):
 
 
 def test_compare_models(tmp_path):
-    rows = {r["model"]: r for r in load("compare_models").main(tmp_path, cells=250)}
+    # 1000 cells: coarser meshes do not resolve the interpolated model (README, "Resolution")
+    rows = {r["model"]: r for r in load("compare_models").main(tmp_path, cells=1000)}
     for f in ("compare.csv", "compare.json", "compare.png"):
         assert (tmp_path / f).is_file()
     sat = rows["saturated"]

@@ -118,6 +118,26 @@ class FieldWriter:
             self.xdmf = None
 
 
+def write_table(out: Path, stem: str, rows: list[dict], json_data=None) -> None:
+    """A report's numbers: out/stem.csv (one row per dict) and out/stem.json (rows, or json_data)."""
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / f"{stem}.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    write_json(out / f"{stem}.json", rows if json_data is None else json_data)
+
+
+def pyplot():
+    """matplotlib's pyplot on the off-screen Agg backend (reports run without a display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def write_outflow_csv(path: Path, t, q) -> None:
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
@@ -137,7 +157,7 @@ def _finite(obj):
     return obj
 
 
-def write_json(path: Path, data: dict) -> None:
+def write_json(path: Path, data) -> None:
     path.write_text(json.dumps(_finite(data), indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 

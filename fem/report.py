@@ -5,10 +5,9 @@ import numpy as np
 
 
 def plot_run(result, cell, path) -> None:
-    import matplotlib
+    from .io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from . import analytic
     from .run import reference_for

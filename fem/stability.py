@@ -15,7 +15,6 @@ solution (where one exists) and the wall time.  Verdicts:
 from __future__ import annotations
 
 import copy
-import csv
 import logging
 import time
 import tomllib
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError, SolverError
+from .io import pyplot, write_table
 
 log = logging.getLogger(__name__)
 
@@ -138,11 +138,7 @@ def run_suite(out: Path, only: list[str] | None = None, quick: bool = False) -> 
         log.info("[%d/%d] %s: %s", k, len(cases), case.name, case.what)
         rows.append(run_case(case))
         log.info("    %s (%.1f s)", rows[-1]["verdict"], rows[-1]["wall_s"])
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "stability.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_table(out, "stability", rows)
     (out / "stability.md").write_text(markdown(rows))
     plot(rows, out / "stability.png")
     return rows
@@ -164,10 +160,7 @@ def markdown(rows) -> str:
 
 
 def plot(rows, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     names = [r["case"] for r in rows]
     y = np.arange(len(rows))

@@ -19,15 +19,15 @@ Writes compare.csv, compare.json and compare.png.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fem.io import pyplot, write_table  # noqa: E402
 
 XI_PRIMES = (1.0, 3.0, 10.0)
 SNAPSHOTS = ("0.5*t1", "t1", "t_exit", "0.5*(t_exit + t2)", "t2", "t2 + 0.2*(t_end - t2)", "1.5*t_end")
@@ -73,21 +73,13 @@ def main(out: Path, cells: int) -> list[dict]:
         print(f"{label:<22} R_max {rows[-1]['R_max']:8.4f} at t {rows[-1]['t_R_max']:8.3f}, x {rows[-1]['x_R_max']:7.1f}"
               f"  t_end {rows[-1]['t_end']:8.1f}  outflow {rows[-1]['outflow_total']:9.1f}"
               f"  front stops at x = {rows[-1]['front_stop']:7.1f}", flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "compare.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (out / "compare.json").write_text(json.dumps(rows, indent=2))
+    write_table(out, "compare", rows)
     plot(results, out / "compare.png")
     return rows
 
 
 def plot(results, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(2, 2, figsize=(13, 8.5))
     colors = dict(zip(results, ["k", "tab:red", "tab:blue", "tab:green"]))

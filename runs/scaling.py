@@ -15,14 +15,14 @@ Writes scaling.csv, scaling.json (with the fitted exponents) and scaling.png.
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fem.io import pyplot, write_table  # noqa: E402
 
 LENGTHS = (1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5)
 ALPHAS = (0.0, 1.0, 1.5)
@@ -75,21 +75,13 @@ def main(out: Path, cells: int) -> dict:
         }
         print(f"alpha {alpha:g}: exponent FE {fits[f'{alpha:g}']['fe_exponent_top_decade']:.4f} (top decade), "
               f"exact {fits[f'{alpha:g}']['exact_exponent_top_decade']:.4f}, seed {1 / (alpha + 1):.4f}")
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "scaling.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (out / "scaling.json").write_text(json.dumps({"runs": rows, "exponents": fits}, indent=2))
+    write_table(out, "scaling", rows, {"runs": rows, "exponents": fits})
     plot(rows, fits, out / "scaling.png")
     return fits
 
 
 def plot(rows, fits, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 5))
     for alpha, color in zip(ALPHAS, ("tab:red", "k", "tab:blue")):

@@ -12,12 +12,12 @@ Writes schemes.csv, schemes.json and schemes.png (error against wall time).
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fem.io import pyplot, write_table  # noqa: E402
 
 SCHEMES = {  # label: scheme overrides
     "DG-P0 ssp": {"family": "dg", "degree": 0, "ts": "ssp", "cfl": 0.9},
@@ -49,21 +49,13 @@ def setup(out: Path) -> list[dict]:
                      "solve_s": s["wall_s"]["solve"]})
         print(f"{label:<12} max rel L1 R {rows[-1]['max_rel_l1_R']:.2e}  solve {rows[-1]['solve_s']:.2f} s",
               flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "schemes.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (out / "schemes.json").write_text(json.dumps(rows, indent=2))
+    write_table(out, "schemes", rows)
     plot(rows, out / "schemes.png")
     return rows
 
 
 def plot(rows, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     for r in rows:

@@ -13,15 +13,15 @@ Writes seed_figures.png, and seed_figures.csv / .json with the error of every fr
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fem.io import pyplot, write_table  # noqa: E402
 
 FIGURES = {
     "4b": ["0.2*t1", "0.4*t1", "0.6*t1", "0.8*t1", "t1"],
@@ -55,12 +55,7 @@ def main(out: Path) -> list[dict]:
         q_err[name] = float(np.max(np.abs(r.outflow_Q0 - exact)) / np.max(exact))
         rows.append({"figure": "7", "time": f"Q(0,t) {name}", "t": float(r.outflow_t[-1]),
                      "rel_l1_R": None, "linf_R": q_err[name]})
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "seed_figures.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (out / "seed_figures.json").write_text(json.dumps(rows, indent=2))
+    write_table(out, "seed_figures", rows)
     plot(r_lin, r_const, cell, const.open_cell(), times, out / "seed_figures.png")
     worst = max(r["rel_l1_R"] for r in rows if r["rel_l1_R"] is not None)
     print(f"largest frame error (rel. L1 of R) {worst:.2e}; outflow max error / peak: "
@@ -69,10 +64,7 @@ def main(out: Path) -> list[dict]:
 
 
 def plot(r_lin, r_const, cell, cell_c, times, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from fem import analytic
 

@@ -78,6 +78,21 @@ def _block_inverse_mass(disc: Discretisation) -> PETSc.Mat:
     return Minv
 
 
+def ssp_coefficient() -> float:
+    """SSP coefficient of PETSc's TSSSP as set by the options (fem's default: rks3, 4 stages → 2)."""
+    opts = PETSc.Options()
+    kind = opts.getString("ts_ssp_type", "rks3")
+    stages = opts.getInt("ts_ssp_nstages", 4 if kind == "rks3" else 5)
+    if kind == "rks2":
+        return float(stages - 1)
+    if kind == "rks3":
+        n = int(round(stages ** 0.5))
+        return float(stages - n)
+    if kind == "rk104":
+        return 6.0
+    return 0.0
+
+
 class Interrupted(Exception):
     """SIGINT or SIGTERM stopped the run after a complete step."""
 
@@ -216,10 +231,15 @@ class TimeStepper:
             raise SolverError(f"PETSc option -ts_type {chosen} does not match the scene's scheme.ts = "
                               f"{self.scheme.ts!r}; set the method with --set scheme.ts={chosen}")
         if chosen != self.scheme.ts:
-            limit = EXPLICIT_TS.get(chosen)
-            if limit is None or self.scheme.cfl > limit / (2 * self.scheme.degree + 1):
-                raise SolverError(f"PETSc option -ts_type {chosen}: CFL {self.scheme.cfl} is not known to be "
-                                  f"stable with it; set the method with --set scheme.ts=... instead")
+            raise SolverError(f"PETSc option -ts_type {chosen} overrides the scene's scheme.ts = "
+                              f"{self.scheme.ts!r}; set the method with --set scheme.ts={chosen} instead")
+        if chosen == "ssp":
+            coefficient = ssp_coefficient()
+            limit = coefficient / (2 * self.scheme.degree + 1)
+            if self.scheme.cfl > limit:
+                raise SolverError(f"the SSP method chosen by the PETSc options has the coefficient {coefficient:g}: "
+                                  f"CFL {self.scheme.cfl} exceeds its stability limit {limit:.4g} with "
+                                  f"DG-P{self.scheme.degree}")
         a = self.X.getArray(readonly=True)[: self.n]
         self.dt_cfl = self._cfl_dt(a)
         self.ts.setTimeStep(self.dt_cfl)

@@ -121,7 +121,12 @@ def test_petsc_options_reach_the_solver(tmp_path):
     proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o2", *QUICK, "-ts_type", "beuler")
     assert proc.returncode == 2 and "does not match" in proc.stderr
     proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o3", *QUICK, "-ts_type", "euler")
-    assert proc.returncode == 2 and "CFL" in proc.stderr
+    assert proc.returncode == 2 and "overrides" in proc.stderr
+    # an SSP method with a smaller coefficient (rks3, 9 stages: 6; rks2, 2 stages: 1) is checked too
+    proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o4", *QUICK, "-ts_ssp_type", "rks2", "-ts_ssp_nstages", "2")
+    assert proc.returncode == 2 and "coefficient 1" in proc.stderr and "0.3333" in proc.stderr
+    proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o5", *QUICK, "-ts_ssp_type", "rks3", "-ts_ssp_nstages", "9")
+    assert proc.returncode == 0, proc.stderr
 
 
 def test_bad_petsc_option(tmp_path):

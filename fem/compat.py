@@ -195,12 +195,11 @@ class SerialXDMF:
         with jit():
             self.space = _fem.FunctionSpace(self.mesh, ("CG", 1))
         # map: P1 dof -> input vertex index
-        dofx = self.space.tabulate_dof_coordinates()[:, 0]
         gidx = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)
         # geometry nodes and P1 dofs coincide for a P1 mesh; match dofs to nodes per cell
         gd = np.asarray(self.mesh.geometry.dofmap.array).reshape(-1, 2)
         dd = np.asarray(self.space.dofmap.list.array).reshape(-1, 2)
-        self._dof_to_input = np.empty(len(dofx), dtype=np.int64)
+        self._dof_to_input = np.empty(len(gidx), dtype=np.int64)
         self._dof_to_input[dd.ravel()] = gidx[gd.ravel()]
         self._functions: dict[str, _fem.Function] = {}
 

@@ -48,11 +48,6 @@ class LinearVelocity:
         """Downhill flux Q(R) = Γ(R²/2 + dR) (seed Eq. loss)."""
         return self.gamma * (0.5 * R * R + self.d * R)
 
-    def flux_inverse(self, q):
-        """R such that Q(R) = q, for q ≥ 0 (NumPy or float)."""
-        import numpy as np
-
-        return -self.d + np.sqrt(self.d * self.d + 2.0 * q / self.gamma)
 
 
 @dataclass(frozen=True)

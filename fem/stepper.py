@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,7 +25,6 @@ from petsc4py import PETSc
 from . import compat
 from .discretisation import R_FIELD, Discretisation
 from .errors import SolverError
-from .scene import EXPLICIT_TS
 
 log = logging.getLogger(__name__)
 
@@ -66,9 +64,8 @@ def _block_inverse_mass(disc: Discretisation) -> PETSc.Mat:
     blocks[cell_of[rows], pos[rows], pos[cols]] = data
     inv = np.linalg.inv(blocks)
     # CSR of the block-diagonal inverse, rows in local order
-    row_cell, row_pos = cell_of[np.arange(disc.n_owned)], pos[np.arange(disc.n_owned)]
-    csr_cols = (dofs[row_cell] + offset).astype(PETSc.IntType)            # (n, k)
-    csr_vals = inv[row_cell, row_pos, :]                                    # (n, k)
+    csr_cols = (dofs[cell_of] + offset).astype(PETSc.IntType)              # (n, k): the row's cell block
+    csr_vals = inv[cell_of, pos, :]                                         # (n, k)
     nglob = disc.W.dofmap.index_map.size_global * disc.W.dofmap.index_map_bs
     Minv = PETSc.Mat().createAIJ(size=((disc.n_owned, nglob), (disc.n_owned, nglob)),
                                  csr=(np.arange(0, k * disc.n_owned + 1, k, dtype=PETSc.IntType),

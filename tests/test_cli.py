@@ -1,6 +1,5 @@
 """The command line as a user meets it: bad input gets one line, exit 2, no traceback, and
 nothing is lost; PETSc options reach the solvers; `fem view` renders a run."""
-import json
 import math
 
 import numpy as np
@@ -196,4 +195,4 @@ def test_main_command_prints_the_table(tmp_path):
     assert proc.returncode == 0
     s = summary(tmp_path / "o")
     assert f"{s['analytic']['R_max']:.6g}" in proc.stdout
-    assert json.dumps(s)  # valid JSON round trip
+    assert f"{s['measured']['mass_balance']:.3e}" in proc.stdout

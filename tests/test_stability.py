@@ -4,8 +4,6 @@ The long cases (the dune, v_uh = 0.01, 10⁵ cells) run in `fem stability`, not 
 """
 import csv
 
-import pytest
-
 from fem import stability
 from conftest import OPEN_CELL, run_cli
 

@@ -375,3 +375,15 @@ class Characteristics:
         t2 = self.L / self.vuh
         return dict(t1=s1, t_exit=s1 + x1 / float(self.v(R_max)), t2=t2,
                     t_end=t2 + self.L / float(self.v(0.0)), R_max=R_max)
+
+
+def kinks(cell, t) -> list[float]:
+    """Where the exact saturated solution at time t has kinks: the uphill front v_uh t, the
+    characteristic from (L, 0) (x_dh, then the crest) and the last one from (L, t₂) (x_last)."""
+    sat = cell if cell.model.saturated else cell.saturated_equivalent()
+    ch = Characteristics(sat)
+    t2 = sat.L / sat.v_uh
+    sigmas = np.array([sat.L, sat.L + t2])
+    x, _ = ch._state(sigmas, np.full(2, float(t)))
+    out = [float(sat.v_uh * t)] + [float(v) for v, s in zip(x, sigmas) if s - sat.L <= t]
+    return sorted(v for v in out if 0.0 < v < sat.L)

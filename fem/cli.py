@@ -35,11 +35,41 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--only", nargs="+", metavar="CASE", help="run only these cases")
     st.add_argument("--quick", action="store_true", help="skip the long cases (dune, v_uh = 0.01, 10⁵ cells)")
     st.add_argument("--quiet", action="store_true")
+    c = sub.add_parser("convergence", help="error against run time: mesh ladders of the FE schemes and the "
+                                           "baselines; work_precision.csv/.png, orders.csv, ratios.csv")
+    c.add_argument("scene")
+    c.add_argument("--out", help="output folder (default results/<scene name>-work-precision)")
+    c.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a scene value")
+    c.add_argument("--schemes", help="comma-separated methods (default: all): " + ", ".join(_method_names()))
+    c.add_argument("--cells", help="comma-separated mesh ladder for every FE scheme (default: one per scheme)")
+    c.add_argument("--baseline-cells", help="comma-separated mesh ladder for the baselines")
+    c.add_argument("--until", choices=("t1", "t_end"), default="t_end",
+                   help="run to t1 only, or on through the scene's output times to t_end (the *_full columns)")
+    c.add_argument("--repeat", type=int, default=3, help="repeat runs shorter than 1 s, keep the fastest (default 3)")
+    c.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    c.add_argument("--quiet", action="store_true")
     v = sub.add_parser("view", help="render the fields of a run folder with pyvista")
     v.add_argument("folder")
     v.add_argument("--png", help="image file (default FOLDER/view.png)")
     v.add_argument("--window", action="store_true", help="also open a window (needs a display)")
     return p
+
+
+def _method_names() -> list[str]:
+    from .convergence import ALL_METHODS
+
+    return list(ALL_METHODS)
+
+
+def _ints(text: str | None, what: str) -> tuple | None:
+    if text is None:
+        return None
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        from .errors import SceneError
+
+        raise SceneError(f"{what} expects comma-separated integers, got {text!r}") from None
 
 
 def _split_petsc(argv: list[str]) -> tuple[list[str], list[str]]:
@@ -101,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args)
         if args.command == "stability":
             return _stability(args)
+        if args.command == "convergence":
+            return _convergence(args, argv)
         return _view(args)
     except (SceneError, SolverError) as exc:
         if rank0:
@@ -169,6 +201,26 @@ def _stability(args) -> int:
 
         print(markdown(rows))
         print(f"wrote {args.out}/stability.csv, stability.md, stability.png")
+    return 0
+
+
+def _convergence(args, argv) -> int:
+    from . import convergence
+    from . import scene as scene_mod
+
+    from .errors import SceneError
+
+    if args.repeat < 1:
+        raise SceneError(f"--repeat must be ≥ 1, got {args.repeat}")
+    sc = scene_mod.load(args.scene, args.set)
+    chosen = convergence.methods(args.schemes.split(",") if args.schemes else None,
+                                 _ints(args.cells, "--cells"), _ints(args.baseline_cells, "--baseline-cells"))
+    out = Path(args.out) if args.out else DEFAULT_OUT / f"{sc.name}-work-precision"
+    info = convergence.run_report(sc, out, chosen, args.until, args.repeat, args.overwrite,
+                                  "fem " + " ".join(argv))
+    if _rank() == 0 and info:
+        print(convergence.markdown_ratios(info["ratios"]))
+        print(f"wrote {out}/work_precision.csv, work_precision.png, orders.csv, ratios.csv")
     return 0
 
 

@@ -69,3 +69,34 @@ def floored_relative(errors: list[float], norms: list[float], floor: float = 0.0
     """err / max(norm, floor · max norm): each frame against its own size, floored."""
     top = max(norms) if norms else 0.0
     return [e / max(n, floor * top) if max(n, floor * top) > 0 else 0.0 for e, n in zip(errors, norms)]
+
+
+def exact_cell_averages(edges: np.ndarray, exact, breaks=(), points: int = GAUSS_POINTS) -> np.ndarray:
+    """Cell averages of a function of x over cells [edges[i], edges[i+1]], by Gauss quadrature
+    on each cell split at the given break points (the kinks of a piecewise-smooth solution)."""
+    edges = np.asarray(edges, float)
+    g, w = np.polynomial.legendre.leggauss(points)
+    s, w = 0.5 * (g + 1.0), 0.5 * w
+    cuts = np.unique(np.concatenate([edges, [b for b in breaks if edges[0] < b < edges[-1]]]))
+    a, b = cuts[:-1], cuts[1:]
+    x = a[:, None] + (b - a)[:, None] * s[None, :]
+    piece = (exact(x.ravel()).reshape(x.shape) * w).sum(axis=1) * (b - a)
+    owner = np.searchsorted(edges, 0.5 * (a + b), side="right") - 1
+    return np.bincount(owner, weights=piece, minlength=len(edges) - 1) / np.diff(edges)
+
+
+def fe_cell_averages(vertex_x: np.ndarray, node_x: np.ndarray, nodal: np.ndarray) -> np.ndarray:
+    """Exact cell averages of gathered per-cell Lagrange polynomials (Gauss, exact to degree 15)."""
+    if nodal.shape[1] == 1:
+        return nodal[:, 0].copy()
+    g, w = np.polynomial.legendre.leggauss(GAUSS_POINTS)
+    _, vals = evaluate(node_x, nodal, 0.5 * (g + 1.0))
+    return vals @ (0.5 * w)
+
+
+def average_errors(edges: np.ndarray, approx: np.ndarray, exact: np.ndarray) -> tuple[float, float]:
+    """(relative L1, L∞) of cell averages: Σ|ū_h − ū|Δx / Σ|ū|Δx and max |ū_h − ū|."""
+    dx = np.diff(edges)
+    diff = np.abs(approx - exact)
+    norm = float(np.sum(np.abs(exact) * dx))
+    return (float(np.sum(diff * dx)) / norm if norm > 0 else float(np.sum(diff * dx))), float(diff.max())

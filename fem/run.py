@@ -150,11 +150,14 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
                 for k in range(done):
                     writer.write({n: f[k] if comm.rank == 0 else None for n, f in result.frames.items()}, times[k])
         solve, stop = 0.0, None
+        solve_at, steps_at = [], []              # per output time of this process (not restored)
         try:
             for t in times[done:]:
                 t0 = time.perf_counter()
                 stepper.advance_to(t)
                 solve += time.perf_counter() - t0
+                solve_at.append(solve)
+                steps_at.append(stepper.steps)
                 stepper.state()
                 gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
                 if writer is not None:
@@ -191,6 +194,7 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
             summary = _summary(scene, cell, events, result, rec, stepper, disc, (mass_err, outflow_total),
                                {"jit": timer.get("jit", 0.0), "solve": solve,
                                 "total": time.perf_counter() - t_start})
+            summary["solve_at"], summary["steps_at"] = solve_at, steps_at
             summary["complete"] = stop is None
             summary["failure"] = str(stop) if isinstance(stop, SolverError) else None
             summary["t_reached"] = float(stepper.ts.getTime())

@@ -1,0 +1,372 @@
+r"""`fem convergence SCENE --out DIR`: error against run time (work precision).
+
+For a scene with an exact or reference solution (saturated exchange, R(x, 0) = 0),
+each scheme runs a ladder of meshes.  Every run is measured the same way, for the
+finite elements and for the baselines alike:
+
+* the **error** is that of the *cell averages* of R (and h̃) against the exact cell
+  averages, computed by Gauss quadrature split at the kinks of the exact solution:
+
+      rel_l1_R = Σᵢ |R̄ᵢ − R̄ᵢ^exact| Δxᵢ / Σᵢ |R̄ᵢ^exact| Δxᵢ     at t₁ (the crest, seed Eq. t1),
+
+  with ``linf_R`` = maxᵢ |R̄ᵢ − R̄ᵢ^exact| (in units of d) and ``R_max_err`` the relative
+  error of the largest value of the discrete R at t₁ (FE nodal values, FV cell values)
+  against R_max.  The ``*_full`` columns are the largest errors over the scene's
+  output times up to t_end (the whole avalanche);
+* the **wall time** ``wall_s`` is the solve time from t = 0 to t₁, with a warm JIT cache
+  (each finite-element scheme is compiled first, and that cold compile time is
+  ``jit_cold_s``); ``jit_s`` is the JIT/set-up time of the row itself; runs shorter than
+  a second are repeated and the fastest is kept.
+
+Baselines (``benchmarks/``, not dependencies of fem): ``numpy-godunov``, ``numpy-muscl``
+and ``pyclaw-mc`` (optional, needs clawpack).  Outputs: ``work_precision.csv`` (a row per
+run), ``orders.csv`` (fitted slopes), ``ratios.csv`` (wall times at equal error,
+interpolated log-log) and ``work_precision.png``, ``work_precision.json``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from . import analytic, diagnostics, io
+from .errors import SceneError
+from .scene import Scene, validate
+
+log = logging.getLogger(__name__)
+
+LEVELS = (1e-3, 1e-4, 1e-5)
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+COLUMNS = ("scheme", "kind", "cells", "dofs", "steps", "wall_s", "jit_s", "jit_cold_s", "rel_l1_R", "linf_R",
+           "rel_l1_h_tilde", "R_max_err", "rel_l1_R_full", "rel_l1_h_tilde_full", "linf_R_full", "steps_full",
+           "wall_full_s", "mass_balance")
+
+
+@dataclass(frozen=True)
+class Method:
+    """One curve of the report: a finite-element scheme or a baseline, with its mesh ladder."""
+
+    name: str
+    cells: tuple
+    family: str | None = None      # finite elements only
+    degree: int | None = None
+    ts: str | None = None
+    cfl: float | None = None
+
+    @property
+    def baseline(self) -> bool:
+        return self.family is None
+
+
+FE_METHODS = (
+    Method("dg-p0-ssp", (200, 400, 800, 1600, 3200), "dg", 0, "ssp", 0.9),
+    Method("dg-p1-ssp", (50, 100, 200, 400, 800), "dg", 1, "ssp", 0.5),
+    Method("dg-p2-ssp", (25, 50, 100, 200, 400), "dg", 2, "ssp", 0.3),
+    Method("dg-p1-cn", (50, 100, 200, 400, 800), "dg", 1, "cn", 0.5),
+    Method("supg-p1-cn", (50, 100, 200, 400, 800), "supg", 1, "cn", 0.5),
+    Method("supg-p2-cn", (25, 50, 100, 200, 400), "supg", 2, "cn", 0.5),
+)
+BASELINES = (
+    Method("numpy-godunov", (250, 500, 1000, 2000, 4000)),
+    Method("numpy-muscl", (250, 500, 1000, 2000, 4000, 8000)),
+    Method("pyclaw-mc", (250, 500, 1000, 2000, 4000, 8000)),
+)
+ALL_METHODS = {m.name: m for m in FE_METHODS + BASELINES}
+
+
+def methods(names: list[str] | None, cells: tuple | None, baseline_cells: tuple | None) -> list[Method]:
+    """The methods asked for, with their ladders (optionally replaced)."""
+    chosen = list(ALL_METHODS) if not names else names
+    unknown = [n for n in chosen if n not in ALL_METHODS]
+    if unknown:
+        raise SceneError(f"unknown scheme(s) {', '.join(unknown)}; choose from {', '.join(ALL_METHODS)}")
+    out = []
+    for n in chosen:
+        m = ALL_METHODS[n]
+        ladder = baseline_cells if m.baseline else cells
+        if ladder:
+            m = dataclasses.replace(m, cells=tuple(ladder))
+        if len(m.cells) < 2 or any(c < 2 for c in m.cells) or list(m.cells) != sorted(set(m.cells)):
+            raise SceneError(f"{n}: a ladder needs at least 2 increasing mesh sizes ≥ 2, got {list(m.cells)}")
+        out.append(m)
+    return out
+
+
+# -- the common error measure -------------------------------------------------------------
+class Measure:
+    """Exact cell averages of the scene's reference solution, and the errors of a run's."""
+
+    def __init__(self, scene: Scene):
+        self.cell = scene.open_cell()
+        if scene.cell.R0 != 0 or not self.cell.model.saturated:
+            raise SceneError(f"scene {scene.name!r} has no exact or reference solution (the interpolated "
+                             "exchange and R0 > 0 have none); fem convergence needs one")
+        self.events = analytic.events(self.cell)
+        self.reference = analytic.reference(self.cell)
+
+    def errors(self, edges: np.ndarray, t: float, R: np.ndarray, h: np.ndarray) -> dict:
+        breaks = analytic.kinks(self.cell, t)
+        ex_R = diagnostics.exact_cell_averages(edges, lambda x: self.reference[0](x, t), breaks)
+        ex_h = diagnostics.exact_cell_averages(edges, lambda x: self.reference[1](x, t), breaks)
+        rel_R, linf_R = diagnostics.average_errors(edges, R, ex_R)
+        rel_h, _ = diagnostics.average_errors(edges, h, ex_h)
+        return {"rel_l1_R": rel_R, "linf_R": linf_R, "rel_l1_h_tilde": rel_h}
+
+
+# -- finite elements --------------------------------------------------------------------
+def _fe_scene(scene: Scene, m: Method, cells: int, times: list[float]) -> Scene:
+    new = dataclasses.replace(
+        scene, name=f"{scene.name}-{m.name}-{cells}",
+        mesh=dataclasses.replace(scene.mesh, cells=cells, file=None),
+        scheme=dataclasses.replace(scene.scheme, family=m.family, degree=m.degree, ts=m.ts, cfl=m.cfl),
+        output=dataclasses.replace(scene.output, times=tuple(repr(float(t)) for t in times), fields=False))
+    validate(new)
+    return new
+
+
+def _fe_run(scene: Scene, m: Method, cells: int, times: list[float], comm):
+    from .run import run
+
+    r = run(_fe_scene(scene, m, cells, times), out=None, progress=False, comm=comm)
+    s = r.summary
+    frames = []
+    if comm.rank == 0:
+        edges = np.concatenate([r.vertex_x[:, 0], r.vertex_x[-1:, 1]])
+        for k in range(len(r.times)):
+            frames.append((diagnostics.fe_cell_averages(r.vertex_x, r.node_x, r.frames["R"][k]),
+                           diagnostics.fe_cell_averages(r.vertex_x, r.node_x, r.frames["h_tilde"][k]),
+                           float(r.frames["R"][k].max())))
+        return dict(edges=edges, frames=frames, wall_at=s["solve_at"], steps_at=s["steps_at"],
+                    jit=s["wall_s"]["jit"], dofs=s["dofs"], mass=s["measured"]["mass_balance"])
+    return None
+
+
+# -- baselines --------------------------------------------------------------------------
+def baseline_module(name: str):
+    """The module of a baseline in the checkout's benchmarks/ folder."""
+    if not (BENCHMARKS / "numpy_fv.py").is_file():
+        raise SceneError(f"the baselines live in the source checkout's benchmarks/ folder, not found at {BENCHMARKS}")
+    if str(BENCHMARKS) not in sys.path:
+        sys.path.insert(0, str(BENCHMARKS))
+    if name == "pyclaw-mc":
+        mod = importlib.import_module("pyclaw_mc")
+        if not mod.available():
+            raise SceneError("the pyclaw-mc baseline needs clawpack: run `./dev install-pyclaw` (or "
+                             "`.venv/bin/pip install clawpack`), or leave it out with --schemes")
+        return mod
+    return importlib.import_module("numpy_fv")
+
+
+def _baseline_run(measure: Measure, m: Method, cells: int, times: list[float]):
+    mod = baseline_module(m.name)
+    try:
+        r = mod.solve(measure.cell, cells, times, m.name)
+    except (ValueError, FloatingPointError, RuntimeError) as exc:
+        raise SceneError(f"{m.name} with {cells} cells: {exc}") from None
+    frames = [(R, h, float(R.max())) for R, h in zip(r.R, r.h_tilde)]
+    return dict(edges=r.edges, frames=frames, wall_at=r.wall_at, steps_at=r.steps_at, jit=r.setup_s,
+                dofs=2 * cells, mass=None)
+
+
+# -- the ladder -------------------------------------------------------------------------
+def _row(measure: Measure, m: Method, cells: int, times: list[float], i1: int, res: dict) -> dict:
+    errs = [measure.errors(res["edges"], t, R, h) for t, (R, h, _) in zip(times, res["frames"])]
+    R_max = measure.events["R_max"]
+    row = {"scheme": m.name, "kind": "baseline" if m.baseline else "fe", "cells": cells, "dofs": res["dofs"],
+           "steps": res["steps_at"][i1], "wall_s": res["wall_at"][i1], "jit_s": res["jit"], "jit_cold_s": None,
+           **errs[i1], "R_max_err": (res["frames"][i1][2] - R_max) / R_max,
+           "rel_l1_R_full": max(e["rel_l1_R"] for e in errs),
+           "rel_l1_h_tilde_full": max(e["rel_l1_h_tilde"] for e in errs),
+           "linf_R_full": max(e["linf_R"] for e in errs),
+           "steps_full": res["steps_at"][-1], "wall_full_s": res["wall_at"][-1], "mass_balance": res["mass"]}
+    return row
+
+
+def run_ladders(scene: Scene, chosen: list[Method], until: str = "t_end", repeat: int = 3,
+                comm=MPI.COMM_WORLD) -> list[dict]:
+    """Every run of every method; rows on rank 0 (finite elements run on `comm`)."""
+    measure = Measure(scene)
+    t1 = measure.events["t1"]
+    times = [t1] if until == "t1" else sorted(set([t1] + scene.output_times()))
+    times = [t for t in times if t > 0]
+    i1 = times.index(t1)
+    rows: list[dict] = []
+    total = sum(len(m.cells) for m in chosen)
+    run_log = logging.getLogger("fem.run")
+    level = run_log.level
+    run_log.setLevel(max(level, logging.WARNING))
+    try:
+        _ladders(scene, chosen, repeat, comm, measure, times, i1, rows, total)
+    finally:
+        run_log.setLevel(level)
+    return rows
+
+
+def _ladders(scene, chosen, repeat, comm, measure, times, i1, rows, total) -> None:
+    t1 = times[i1]
+    done = 0
+    for m in chosen:
+        jit_cold = None
+        if not m.baseline:                      # compile (or load) this scheme's forms first
+            t0 = time.perf_counter()
+            warm = _fe_run(scene, m, m.cells[0], [0.01 * t1], comm)
+            jit_cold = warm["jit"] if warm else None
+            log.debug("%s: warm-up in %.2f s", m.name, time.perf_counter() - t0)
+        for cells in m.cells:
+            best = None
+            for attempt in range(max(1, repeat)):
+                res = (_baseline_run(measure, m, cells, times) if m.baseline
+                       else _fe_run(scene, m, cells, times, comm))
+                if comm.rank == 0 and (best is None or res["wall_at"][i1] < best["wall_at"][i1]):
+                    best = res
+                slow = comm.bcast(res["wall_at"][-1] if comm.rank == 0 else None, root=0)
+                if slow > 1.0:
+                    break
+            done += 1
+            if comm.rank == 0:
+                row = _row(measure, m, cells, times, i1, best)
+                row["jit_cold_s"] = jit_cold
+                rows.append(row)
+                log.info("[%d/%d] %-13s %6d cells: rel L1 R(t1) %.3e, full %.3e, %.4f s to t1 (%d steps)",
+                         done, total, m.name, cells, row["rel_l1_R"], row["rel_l1_R_full"], row["wall_s"],
+                         row["steps"])
+
+
+# -- fits and ratios ----------------------------------------------------------------------
+def fit_slope(x, y) -> float:
+    """Least-squares slope of log y against log x."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    keep = (x > 0) & (y > 0) & np.isfinite(y)
+    if keep.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(x[keep]), np.log(y[keep]), 1)[0])
+
+
+def orders(rows: list[dict]) -> list[dict]:
+    """Observed orders (error ∝ cells^-p), and how error falls with wall time, per method."""
+    out = []
+    for name in dict.fromkeys(r["scheme"] for r in rows):
+        rs = sorted((r for r in rows if r["scheme"] == name), key=lambda r: r["cells"])
+        cells = [r["cells"] for r in rs]
+        out.append({"scheme": name, "points": len(rs), "cells_min": cells[0], "cells_max": cells[-1],
+                    "order_R": -fit_slope(cells, [r["rel_l1_R"] for r in rs]),
+                    "order_h_tilde": -fit_slope(cells, [r["rel_l1_h_tilde"] for r in rs]),
+                    "order_R_full": -fit_slope(cells, [r["rel_l1_R_full"] for r in rs]),
+                    "order_linf_R": -fit_slope(cells, [r["linf_R"] for r in rs]),
+                    "wall_exponent": fit_slope(cells, [r["wall_s"] for r in rs]),
+                    "error_wall_slope": fit_slope([r["wall_s"] for r in rs], [r["rel_l1_R"] for r in rs])})
+    return out
+
+
+def wall_at_error(rs: list[dict], level: float) -> float:
+    """Wall time at which a method reaches rel_l1_R = level, interpolated log-log between the
+    two runs that bracket it; NaN if the ladder does not reach it (no extrapolation)."""
+    pts = sorted(((r["rel_l1_R"], r["wall_s"]) for r in rs if r["rel_l1_R"] > 0 and r["wall_s"] > 0),
+                 key=lambda p: -p[0])
+    for (e0, w0), (e1, w1) in zip(pts, pts[1:]):
+        if e1 <= level <= e0 and e0 > e1:
+            f = (np.log(level) - np.log(e0)) / (np.log(e1) - np.log(e0))
+            return float(np.exp(np.log(w0) + f * (np.log(w1) - np.log(w0))))
+    for e, w in pts:
+        if e == level:
+            return float(w)
+    return float("nan")
+
+
+def ratios(rows: list[dict], levels=LEVELS) -> list[dict]:
+    """At each error level: the fastest FE scheme, its wall time and the baselines'."""
+    names = list(dict.fromkeys(r["scheme"] for r in rows))
+    walls = {n: [wall_at_error([r for r in rows if r["scheme"] == n], lv) for lv in levels] for n in names}
+    fe = [n for n in names if any(r["kind"] == "fe" for r in rows if r["scheme"] == n)]
+    out = []
+    for k, lv in enumerate(levels):
+        reached = [(walls[n][k], n) for n in fe if np.isfinite(walls[n][k])]
+        best_w, best = min(reached) if reached else (float("nan"), None)
+        row = {"level": lv, "best_fe": best, "best_fe_wall_s": best_w}
+        for b in ("numpy-godunov", "numpy-muscl", "pyclaw-mc"):
+            if b in walls:
+                row[f"{b}_wall_s"] = walls[b][k]
+                row[f"{b}_over_fe"] = walls[b][k] / best_w if best else float("nan")
+        out.append(row)
+    return out
+
+
+# -- outputs ------------------------------------------------------------------------------
+def plot(rows: list[dict], path: Path, title: str) -> None:
+    plt = io.pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    names = list(dict.fromkeys(r["scheme"] for r in rows))
+    for n in names:
+        rs = sorted((r for r in rows if r["scheme"] == n), key=lambda r: r["cells"])
+        base = rs[0]["kind"] == "baseline"
+        style = dict(ls="--" if base else "-", marker="s" if base else "o", ms=4, label=n)
+        axes[0].loglog([r["wall_s"] for r in rs], [r["rel_l1_R"] for r in rs], **style)
+        axes[1].loglog([r["cells"] for r in rs], [r["rel_l1_R"] for r in rs], **style)
+    for ax in axes:
+        for lv in LEVELS:
+            ax.axhline(lv, color="0.8", lw=0.8, zorder=0)
+        ax.grid(True, which="major", alpha=0.3)
+        ax.set_ylabel("relative L1 error of the cell averages of R at t₁")
+    axes[0].set_xlabel("wall time to t₁ [s] (solve, warm JIT)")
+    axes[1].set_xlabel("cells")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(title, fontsize=9)
+    axes[1].set_title("the same runs against mesh size", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(out: Path, scene: Scene, rows: list[dict], command: str) -> dict:
+    orders_rows, ratio_rows = orders(rows), ratios(rows)
+    info = {"scene": scene.name, "command": command, "python": platform.python_version(),
+            "machine": platform.machine(), "levels": list(LEVELS),
+            "orders": orders_rows, "ratios": ratio_rows, "rows": rows}
+    io.write_table(out, "work_precision", [{k: r[k] for k in COLUMNS} for r in rows], info)
+    io.write_table(out, "orders", orders_rows)
+    io.write_table(out, "ratios", ratio_rows)
+    plot(rows, out / "work_precision.png", f"{scene.name}: error at t₁ against wall time, same machine and measure")
+    return info
+
+
+def markdown_ratios(ratio_rows: list[dict]) -> str:
+    def f(v, spec=".3g"):
+        return "–" if v is None or not np.isfinite(v) else format(v, spec)
+    lines = ["| rel. L1 of R at t₁ | fastest FE scheme | its wall time [s] | numpy MUSCL [s] | MUSCL / FE | "
+             "PyClaw MC [s] | FE / PyClaw |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in ratio_rows:
+        py = r.get("pyclaw-mc_wall_s", float("nan"))
+        fe_over_py = r["best_fe_wall_s"] / py if np.isfinite(py) and r["best_fe"] else float("nan")
+        lines.append(f"| {r['level']:.0e} | {r['best_fe'] or '–'} | {f(r['best_fe_wall_s'])} | "
+                     f"{f(r.get('numpy-muscl_wall_s', float('nan')))} | {f(r.get('numpy-muscl_over_fe', float('nan')), '.2f')} | "
+                     f"{f(py)} | {f(fe_over_py, '.2f')} |")
+    return "\n".join(lines)
+
+
+def run_report(scene: Scene, out: Path, chosen: list[Method], until: str, repeat: int, overwrite: bool,
+               command: str, comm=MPI.COMM_WORLD) -> dict | None:
+    """The whole command: ladders, then the outputs written through a temporary folder."""
+    Measure(scene)                                   # refuse a scene without a reference before any work
+    for m in chosen:
+        if m.baseline:
+            baseline_module(m.name)                  # and a baseline that is not installed
+    folder = io.OutputFolder(out, comm, overwrite)
+    try:
+        rows = run_ladders(scene, chosen, until, repeat, comm)
+        info: dict = {}
+        io.on_rank0(comm, f"the report in {folder.path}",
+                    lambda: info.update(write_report(folder.path, scene, rows, command)))
+        folder.commit(folder.target)
+        return info if comm.rank == 0 else None
+    except BaseException:
+        if not folder.committed:
+            folder.discard()
+        raise

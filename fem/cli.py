@@ -48,6 +48,11 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--repeat", type=int, default=3, help="repeat runs shorter than 1 s, keep the fastest (default 3)")
     c.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     c.add_argument("--quiet", action="store_true")
+    sw = sub.add_parser("sweep", help="a parameter sweep over scenes, spread across the MPI ranks; one table")
+    sw.add_argument("sweep")
+    sw.add_argument("--out", help="output folder (default results/<sweep name>)")
+    sw.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    sw.add_argument("--quiet", action="store_true")
     v = sub.add_parser("view", help="render the fields of a run folder with pyvista")
     v.add_argument("folder")
     v.add_argument("--png", help="image file (default FOLDER/view.png)")
@@ -56,7 +61,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _method_names() -> list[str]:
-    from .convergence import ALL_METHODS
+    from .methods import ALL_METHODS
 
     return list(ALL_METHODS)
 
@@ -133,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
             return _stability(args)
         if args.command == "convergence":
             return _convergence(args, argv)
+        if args.command == "sweep":
+            return _sweep(args)
         return _view(args)
     except (SceneError, SolverError) as exc:
         if rank0:
@@ -221,6 +228,24 @@ def _convergence(args, argv) -> int:
     if _rank() == 0 and info:
         print(convergence.markdown_ratios(info["ratios"]))
         print(f"wrote {out}/work_precision.csv, work_precision.png, orders.csv, ratios.csv")
+    return 0
+
+
+def _sweep(args) -> int:
+    from .sweep import run_sweep
+
+    out = Path(args.out) if args.out else DEFAULT_OUT / Path(args.sweep).stem
+    rows = run_sweep(args.sweep, out, args.overwrite)
+    if _rank() == 0 and rows:
+        keys = [k for k in rows[0] if "." in k]
+        print(f"{'case':>4} " + " ".join(f"{k:>14}" for k in keys) + f" {'R_max':>10} {'rel err':>10} "
+              f"{'max L1 R':>10} {'solve s':>8}")
+        fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+        for r in rows:
+            print(f"{r['case']:>4} " + " ".join(f"{str(r[k]):>14}" for k in keys)
+                  + f" {fmt(r['R_max'], '10.4g')} {fmt(r['R_max_rel_err'], '10.2e')} "
+                  f"{fmt(r['max_rel_l1_R'], '10.2e')} {fmt(r['solve_s'], '8.2f')}")
+        print(f"wrote {out}/sweep.csv, sweep.json, sweep.png")
     return 0
 
 

@@ -99,7 +99,7 @@ def scatter_forward(f) -> None:
 def compile_form(ufl_form, timer: dict | None = None):
     """JIT-compile a UFL form once; accumulate the time in timer['jit']."""
     with jit(timer):
-        return _fem.form(ufl_form, jit_params={"cffi_extra_compile_args": ["-O2"]})
+        return _fem.form(ufl_form, jit_params={"cffi_extra_compile_args": ["-O3", "-march=native"]})
 
 
 def create_vector(compiled):
@@ -116,6 +116,57 @@ def assemble_vector_into(b: PETSc.Vec, compiled) -> None:
         loc.set(0.0)
     _fem_petsc.assemble_vector(b, compiled)
     b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+
+class LinearFormAssembler:
+    """Repeated assembly of a linear form whose only coefficient is the Function u, into b.
+
+    DOLFINx's `assemble_vector` re-packs the coefficients and enters and leaves the
+    ghosted local form at every call.  Here the packing is a single `np.take` from
+    u.x.array, with index arrays found once by packing u = (0, 1, 2, ...) (valid where
+    packing is a pure gather: no dof transformations, as for Lagrange on intervals; this
+    is checked against DOLFINx's own packing at set-up), and the C++ kernel writes
+    straight into b's local array.  Constants are re-packed at each call.
+    """
+
+    def __init__(self, compiled, u, b: PETSc.Vec):
+        from dolfinx.cpp import fem as cpp_fem
+
+        if len(compiled.coefficients) != 1 or compiled.coefficients[0] is not u._cpp_object:
+            raise ValueError("LinearFormAssembler needs a form whose only coefficient is u")
+        self._cpp, self.form, self.u, self.b = cpp_fem, compiled, u, b
+        saved = u.x.array.copy()
+        u.x.array[:] = np.arange(len(saved), dtype=saved.dtype)
+        packed = cpp_fem.pack_coefficients(compiled)
+        # one gather for all integral types: a flat index, the packed arrays are views of one buffer
+        self.index = np.concatenate([np.rint(v).astype(np.intp).ravel() for v in packed.values()])
+        self.buffer = np.empty(len(self.index), dtype=saved.dtype)
+        self.coeffs, start = {}, 0
+        for k, v in packed.items():
+            self.coeffs[k] = self.buffer[start:start + v.size].reshape(v.shape)
+            start += v.size
+        u.x.array[:] = np.random.default_rng(0).standard_normal(len(saved))
+        reference = cpp_fem.pack_coefficients(compiled)
+        self._gather()
+        if any(not np.array_equal(self.coeffs[k], reference[k]) for k in reference):
+            raise RuntimeError("LinearFormAssembler: coefficient packing is not a plain gather for this form")
+        u.x.array[:] = saved
+        with b.localForm() as loc:
+            self.local = loc.array_w                  # b's memory, owned entries then ghosts
+        self.ghosted = b.comm.size > 1
+
+    def _gather(self) -> None:
+        np.take(self.u.x.array, self.index, out=self.buffer)
+
+    def assemble(self) -> None:
+        """b ← the form at the current u (owned entries complete)."""
+        self._gather()
+        self.local.fill(0.0)
+        self._cpp.assemble_vector(self.local, self.form, self._cpp.pack_constants(self.form), self.coeffs)
+        if self.ghosted:
+            self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        else:
+            self.b.stateIncrease()
 
 
 def assemble_matrix_into(A: PETSc.Mat, compiled, bcs=()) -> None:

@@ -31,7 +31,6 @@ import logging
 import platform
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ from mpi4py import MPI
 
 from . import analytic, diagnostics, io
 from .errors import SceneError
+from .methods import ALL_METHODS, BASELINES, FE_METHODS, Method, methods  # noqa: F401
 from .scene import Scene, validate
 
 log = logging.getLogger(__name__)
@@ -48,56 +48,6 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 COLUMNS = ("scheme", "kind", "cells", "dofs", "steps", "wall_s", "jit_s", "jit_cold_s", "rel_l1_R", "linf_R",
            "rel_l1_h_tilde", "R_max_err", "rel_l1_R_full", "rel_l1_h_tilde_full", "linf_R_full", "steps_full",
            "wall_full_s", "mass_balance")
-
-
-@dataclass(frozen=True)
-class Method:
-    """One curve of the report: a finite-element scheme or a baseline, with its mesh ladder."""
-
-    name: str
-    cells: tuple
-    family: str | None = None      # finite elements only
-    degree: int | None = None
-    ts: str | None = None
-    cfl: float | None = None
-
-    @property
-    def baseline(self) -> bool:
-        return self.family is None
-
-
-FE_METHODS = (
-    Method("dg-p0-ssp", (200, 400, 800, 1600, 3200), "dg", 0, "ssp", 0.9),
-    Method("dg-p1-ssp", (50, 100, 200, 400, 800), "dg", 1, "ssp", 0.5),
-    Method("dg-p2-ssp", (25, 50, 100, 200, 400), "dg", 2, "ssp", 0.3),
-    Method("dg-p1-cn", (50, 100, 200, 400, 800), "dg", 1, "cn", 0.5),
-    Method("supg-p1-cn", (50, 100, 200, 400, 800), "supg", 1, "cn", 0.5),
-    Method("supg-p2-cn", (25, 50, 100, 200, 400), "supg", 2, "cn", 0.5),
-)
-BASELINES = (
-    Method("numpy-godunov", (250, 500, 1000, 2000, 4000)),
-    Method("numpy-muscl", (250, 500, 1000, 2000, 4000, 8000)),
-    Method("pyclaw-mc", (250, 500, 1000, 2000, 4000, 8000)),
-)
-ALL_METHODS = {m.name: m for m in FE_METHODS + BASELINES}
-
-
-def methods(names: list[str] | None, cells: tuple | None, baseline_cells: tuple | None) -> list[Method]:
-    """The methods asked for, with their ladders (optionally replaced)."""
-    chosen = list(ALL_METHODS) if not names else names
-    unknown = [n for n in chosen if n not in ALL_METHODS]
-    if unknown:
-        raise SceneError(f"unknown scheme(s) {', '.join(unknown)}; choose from {', '.join(ALL_METHODS)}")
-    out = []
-    for n in chosen:
-        m = ALL_METHODS[n]
-        ladder = baseline_cells if m.baseline else cells
-        if ladder:
-            m = dataclasses.replace(m, cells=tuple(ladder))
-        if len(m.cells) < 2 or any(c < 2 for c in m.cells) or list(m.cells) != sorted(set(m.cells)):
-            raise SceneError(f"{n}: a ladder needs at least 2 increasing mesh sizes ≥ 2, got {list(m.cells)}")
-        out.append(m)
-    return out
 
 
 # -- the common error measure -------------------------------------------------------------

@@ -36,6 +36,7 @@ class Discretisation:
         self.shift = compat.constant(mesh, 1.0)
         self.sub = {i: compat.sub_space(self.W, i) for i in (H_TILDE, R_FIELD)}
         self.R_dofs = self.sub[R_FIELD][1][self.sub[R_FIELD][1] < self.n_owned]
+        self._R_block = self._regular_block(self.R_dofs)
         self.h_dofs = self.sub[H_TILDE][1][self.sub[H_TILDE][1] < self.n_owned]
         self.outflow_dof = self._outflow_dof()  # empty except on the rank that owns x = 0
         self.bcs = []
@@ -46,6 +47,8 @@ class Discretisation:
         w = ufl.TestFunction(self.W)
         # ∫φ_j dx of every owned dof: exact integrals and cell means of both fields
         self.weights = self._vector_array((ufl.split(w)[H_TILDE] + ufl.split(w)[R_FIELD]) * ufl.dx)
+        if self._R_block is not None:
+            self._w_cells = self.weights.reshape(-1, self._R_block[0])
         self._build_forms(w)
 
     # -- geometry -----------------------------------------------------------------
@@ -102,16 +105,33 @@ class Discretisation:
             compat.apply_bc_values(self.u, self.bcs)
         compat.scatter_forward(self.u)
 
+    def _regular_block(self, R_dofs: np.ndarray):
+        """(block, offset, k) if the owned dofs come cell by cell as [h̃ dofs, R dofs] (DG),
+        so that R is a strided view of the state; None otherwise."""
+        k = self.scheme.degree + 1
+        block = 2 * k
+        if self.scheme.family != "dg" or self.n_owned % block or len(R_dofs) * 2 != self.n_owned:
+            return None
+        expected = (np.arange(self.n_owned // block)[:, None] * block + k + np.arange(k)).ravel()
+        return (block, k, k) if np.array_equal(R_dofs, expected) else None
+
     def R_values(self, owned_array: np.ndarray) -> np.ndarray:
+        """The owned R values, in the order of R_dofs (a view, without copy, where possible)."""
+        if self._R_block is not None:
+            block, off, k = self._R_block
+            return owned_array[: self.n_owned].reshape(-1, block)[:, off:off + k]
         return owned_array[self.R_dofs]
 
-    def max_speed(self, owned_array: np.ndarray, dR: float = 0.0) -> float:
-        """Largest characteristic speed, max(E, v(R + dR)) over the cell (v grows with R)."""
-        R = self.R_values(owned_array)
-        local = float(np.max(R)) if len(R) else -np.inf
-        R_top = self.mesh.comm.allreduce(local, op=MPI.MAX)
+    def speed_bound(self, R_top: float, dR: float = 0.0) -> float:
+        """Largest characteristic speed max(E, v(R_top + dR)) (v grows with R)."""
         vmax = float(self.cell.model.speed(max(R_top, 0.0) + dR))
         return max(vmax, self.cell.model.exchange.max_rate())
+
+    def max_speed(self, owned_array: np.ndarray, dR: float = 0.0) -> float:
+        """Largest characteristic speed over the cell, from the state (collective)."""
+        R = self.R_values(owned_array)
+        local = float(np.max(R)) if R.size else -np.inf
+        return self.speed_bound(self.mesh.comm.allreduce(local, op=MPI.MAX), dR)
 
     @property
     def growth_rate(self) -> float:
@@ -126,6 +146,15 @@ class Discretisation:
 
     def integrals(self, owned_array: np.ndarray) -> tuple[float, float]:
         """(∫h̃ dx, ∫R dx) of a state, exact for Lagrange elements."""
-        loc = np.array([np.dot(self.weights[self.h_dofs], owned_array[self.h_dofs]),
-                        np.dot(self.weights[self.R_dofs], owned_array[self.R_dofs])])
-        return tuple(self.mesh.comm.allreduce(loc, op=MPI.SUM))
+        loc = self.local_integrals(owned_array)
+        return tuple(self.mesh.comm.allreduce(loc, op=MPI.SUM)) if self.mesh.comm.size > 1 else tuple(loc)
+
+    def local_integrals(self, owned_array: np.ndarray) -> np.ndarray:
+        a = owned_array[: self.n_owned]
+        if self._R_block is not None:
+            block, off, k = self._R_block
+            cells = a.reshape(-1, block)
+            return np.array([np.sum(cells[:, :off] * self._w_cells[:, :off]),
+                             np.sum(cells[:, off:off + k] * self._w_cells[:, off:off + k])])
+        return np.array([np.dot(self.weights[self.h_dofs], a[self.h_dofs]),
+                         np.dot(self.weights[self.R_dofs], a[self.R_dofs])])

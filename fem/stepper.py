@@ -123,9 +123,44 @@ class PositivityLimiter:
             self.cell_R = mR[np.take_along_axis(cd, order, axis=1)]   # W dofs sorted by x
             wts = disc.weights[self.cell_R]
             self.mean_w = wts / wts.sum(axis=1, keepdims=True)
+        self.p2_view = self._p2_columns(disc) if self.dg and disc.scheme.degree == 2 else None
         self.negative_means = 0      # cells whose mean was negative (count over all steps)
         self.redistributed = 0.0     # mass moved to make those cells zero
         self.unfixable = 0           # steps where ∫R dx itself was negative
+
+    @staticmethod
+    def _p2_columns(disc):
+        """For DG-P2 with R a strided view: the columns (vertex, vertex, midpoint) of each cell's
+        R values in that view, or None (then every step runs the full test)."""
+        probe = disc.R_values(np.arange(disc.n_owned, dtype=float))
+        if probe.ndim != 2 or probe.shape[1] != 3:
+            return None
+        VR, to_W = disc.sub[R_FIELD]
+        x = np.full(disc.n_owned, np.nan)
+        owned = to_W < disc.n_owned
+        x[to_W[owned]] = compat.dof_x(VR)[owned]
+        xc = disc.R_values(x)
+        mid = np.argmin(np.abs(xc - xc.mean(axis=1, keepdims=True)), axis=1)
+        if not np.all(mid == mid[0]) or not np.allclose(xc[:, mid[0]], 0.5 * (xc.sum(axis=1) - xc[:, mid[0]])):
+            return None
+        ends = [j for j in range(3) if j != mid[0]]
+        return ends[0], ends[1], int(mid[0])
+
+    def may_be_negative(self, a: np.ndarray, R_bottom: float) -> bool:
+        """False only if R ≥ 0 everywhere in every cell (collective).  For DG-P2,
+        p(s) = a(1−s) + bs + 4β s(1−s) with β = m − (a+b)/2, so p ≥ min(a, b) + min(β, 0)."""
+        if R_bottom < 0.0:
+            return True
+        if not (self.dg and self.disc.scheme.degree == 2):
+            return False
+        if self.p2_view is None:
+            return True
+        i, j, k = self.p2_view
+        R = self.disc.R_values(a)
+        ra, rb, rm = R[:, i], R[:, j], R[:, k]
+        bound = np.minimum(ra, rb) + np.minimum(rm - 0.5 * (ra + rb), 0.0)
+        local = bool(bound.size) and bool(bound.min() < 0.0)
+        return self.disc.mesh.comm.allreduce(local, op=MPI.LOR) if self.disc.mesh.comm.size > 1 else local
 
     def apply(self, a: np.ndarray) -> int:
         """Limit the owned array in place; return the number of limited cells."""
@@ -238,15 +273,17 @@ class TimeStepper:
                                   f"CFL {self.scheme.cfl} exceeds its stability limit {limit:.4g} with "
                                   f"DG-P{self.scheme.degree}")
         a = self.X.getArray(readonly=True)[: self.n]
-        self.dt_cfl = self._cfl_dt(a)
+        R_top, R_bottom = self._R_extremes(a)
+        self.dt_cfl = self._cfl_dt(R_top, 0.0)
         self.ts.setTimeStep(self.dt_cfl)
-        self._observe(0.0, a)
+        self._observe(0.0, a, R_top, R_bottom)
 
     # -- set-up -------------------------------------------------------------------
     def _setup_explicit(self) -> None:
         disc = self.disc
         self.Minv = _block_inverse_mass(disc)
         self.b = compat.create_vector(disc.rhs_form)
+        self.assembler = compat.LinearFormAssembler(disc.rhs_form, disc.u, self.b)
         self.work = self.b.duplicate()
         self.owns_outflow = len(disc.outflow_dof) > 0
         nloc = self.n + (1 if self.owns_outflow else 0)
@@ -303,12 +340,14 @@ class TimeStepper:
 
     def _rhs(self, ts, t, X, F) -> None:
         a = self._load(X, self.disc.u)
-        compat.assemble_vector_into(self.b, self.disc.rhs_form)
+        self.assembler.assemble()
         self.Minv.mult(self.b, self.work)
         f = F.getArray()
-        f[: self.n] = self.work.getArray(readonly=True)
-        rates = f[self.disc.R_dofs]
-        self.R_rate = max(self.R_rate, float(np.max(rates))) if len(rates) else self.R_rate
+        rates = self.work.getArray(readonly=True)
+        f[: self.n] = rates
+        R_rates = self.disc.R_values(rates)
+        if R_rates.size:
+            self.R_rate = max(self.R_rate, float(R_rates.max()))
         if self.owns_outflow:
             f[self.n] = self.disc.outflow_rate_local(a)
 
@@ -335,43 +374,69 @@ class TimeStepper:
             F.getArray()[0] = q
 
     # -- post-step control ------------------------------------------------------------
-    def _cfl_dt(self, a: np.ndarray) -> float:
+    def _reduce_max(self, values: np.ndarray) -> np.ndarray:
+        """Element-wise maximum over the ranks (one message; none on one rank)."""
+        if self.comm.size == 1:
+            return values
+        out = np.empty_like(values)
+        self.comm.Allreduce(values, out, op=MPI.MAX)
+        return out
+
+    def _reduce_sum(self, values: np.ndarray) -> np.ndarray:
+        if self.comm.size == 1:
+            return values
+        out = np.empty_like(values)
+        self.comm.Allreduce(values, out, op=MPI.SUM)
+        return out
+
+    def _R_extremes(self, a: np.ndarray) -> tuple[float, float]:
+        """(max R, min R) over all ranks."""
+        R = self.disc.R_values(a)
+        local = np.array([R.max(), -R.min()]) if R.size else np.array([-np.inf, -np.inf])
+        top, neg_bottom = self._reduce_max(local)
+        return float(top), float(-neg_bottom)
+
+    def _cfl_dt(self, R_top: float, rate: float) -> float:
         """Δt = CFL · h_min / v, with v the speed expected at the end of the step: R may grow by
         r Δt during it, r = max(η v_uh, the largest ∂R/∂t of the last step's stages)
         (one fixed-point iteration of the predictor)."""
         c = self.scheme.cfl * self.disc.h_min
-        rate = max(self.disc.growth_rate, self.comm.allreduce(self.R_rate, op=MPI.MAX))
+        rate = max(self.disc.growth_rate, rate)
         self.R_rate = 0.0
-        dt = c / self.disc.max_speed(a)
-        return c / self.disc.max_speed(a, dR=rate * dt)
+        dt = c / self.disc.speed_bound(R_top)
+        return c / self.disc.speed_bound(R_top, dR=rate * dt)
 
-    def _observe(self, t: float, a: np.ndarray) -> None:
+    def _observe(self, t: float, a: np.ndarray, R_top: float, R_bottom: float) -> None:
         rec = self.record
-        q = self.comm.allreduce(self.disc.outflow_rate_local(a), op=MPI.SUM)
-        R = self.disc.R_values(a)
-        rmax = self.comm.allreduce(float(R.max()) if len(R) else -np.inf, op=MPI.MAX)
-        rmin = self.comm.allreduce(float(R.min()) if len(R) else np.inf, op=MPI.MIN)
+        q, R_integral = self._reduce_sum(np.array([self.disc.outflow_rate_local(a),
+                                                   self.disc.local_integrals(a)[1]]))
         rec.t.append(t)
-        rec.Q0.append(q)
-        rec.R_integral.append(self.disc.integrals(a)[1])
-        if rmax > rec.R_max:
-            local = self.R_x[int(np.argmax(R))] if len(R) and R.max() == rmax else -np.inf
-            rec.R_max, rec.t_R_max = rmax, t
-            rec.x_R_max = self.comm.allreduce(float(local), op=MPI.MAX)
-        rec.R_min = min(rec.R_min, rmin)
+        rec.Q0.append(float(q))
+        rec.R_integral.append(float(R_integral))
+        if R_top > rec.R_max:
+            R = self.disc.R_values(a)
+            local = self.R_x[int(np.argmax(R))] if R.size and R.max() == R_top else -np.inf
+            rec.R_max, rec.t_R_max = R_top, t
+            rec.x_R_max = float(self._reduce_max(np.array([local]))[0])
+        rec.R_min = min(rec.R_min, R_bottom)
 
     def _post_step(self, ts) -> None:
-        signum = self.comm.allreduce((self.stop_flag.signum if self.stop_flag else None) or 0, op=MPI.MAX)
-        if signum:
-            self.interrupted = signum
-            ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
         X = ts.getSolution()
         a = X.getArray()
+        own = a[: self.n]
         t = ts.getTime()
         dt = t - self.t_prev                     # the step just taken (getTimeStep is the next one)
         self.t_prev = t
-        finite = self.comm.allreduce(bool(np.all(np.isfinite(a))), op=MPI.LAND)
-        if not finite:
+        R = self.disc.R_values(own)
+        signum = float((self.stop_flag.signum if self.stop_flag else None) or 0)
+        local = np.array([signum, 0.0 if np.isfinite(a).all() else 1.0,
+                          R.max() if R.size else -np.inf, -R.min() if R.size else -np.inf, self.R_rate])
+        signum, nonfinite, R_top, neg_bottom, rate = self._reduce_max(local)
+        R_bottom = -neg_bottom
+        if signum:
+            self.interrupted = int(signum)
+            ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
+        if nonfinite:
             bad = [name for name, idx in (("h_tilde", self.disc.h_dofs), ("R", self.disc.R_dofs))
                    if not np.all(np.isfinite(a[idx]))]
             bad = sorted(set(sum(self.comm.allgather(bad), [])))
@@ -379,10 +444,13 @@ class TimeStepper:
                             f"{ts.getStepNumber()}, t = {t:.6g}, dt = {dt:.3g}")
             ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
             return
-        if self.limiter is not None:
-            self.record.limited_cells += self.limiter.apply(a[: self.n])
-        vmax = self.disc.max_speed(a[: self.n])
-        cfl = dt * vmax / self.disc.h_min
+        # P0/P1 DG and CG are non-negative iff their nodal values are; P2 DG may dip between nodes
+        if self.limiter is not None and self.limiter.may_be_negative(own, R_bottom):
+            limited = self.limiter.apply(own)
+            self.record.limited_cells += limited
+            if limited:
+                R_top, R_bottom = self._R_extremes(own)
+        cfl = dt * self.disc.speed_bound(R_top) / self.disc.h_min
         limit = self.scheme.cfl_limit()
         if limit is not None and cfl > 2.0 * limit:
             self.failure = (f"explicit CFL {cfl:.3g} at step {ts.getStepNumber()}, t = {t:.6g}, dt = {dt:.3g} is more "
@@ -397,8 +465,8 @@ class TimeStepper:
                         cfl, limit, self.scheme.label, ts.getStepNumber(), t, self.scheme.cfl)
         self.record.cfl_max = max(self.record.cfl_max, cfl)
         self.record.dt.append(dt)
-        self._observe(t, a[: self.n])
-        self.dt_cfl = self._cfl_dt(a[: self.n])
+        self._observe(t, own, R_top, R_bottom)
+        self.dt_cfl = self._cfl_dt(R_top, rate)
         remaining = ts.getMaxTime() - t
         ts.setTimeStep(min(self.dt_cfl, remaining) if remaining > 0 else self.dt_cfl)
         if self.progress is not None:

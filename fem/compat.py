@@ -96,10 +96,14 @@ def scatter_forward(f) -> None:
     f.x.scatter_forward()
 
 
+# -O2 (-O3 -march=native measured no faster here); the -W flags silence FFCx's unused tables
+JIT_FLAGS = ["-O2", "-Wno-unused-variable", "-Wno-unused-const-variable"]
+
+
 def compile_form(ufl_form, timer: dict | None = None):
     """JIT-compile a UFL form once; accumulate the time in timer['jit']."""
     with jit(timer):
-        return _fem.form(ufl_form, jit_params={"cffi_extra_compile_args": ["-O3", "-march=native"]})
+        return _fem.form(ufl_form, jit_params={"cffi_extra_compile_args": JIT_FLAGS})
 
 
 def create_vector(compiled):

@@ -63,12 +63,24 @@ class Measure:
         self.reference = analytic.reference(self.cell)
 
     def errors(self, edges: np.ndarray, t: float, R: np.ndarray, h: np.ndarray) -> dict:
+        """Absolute L1 errors and norms, and the L∞ error of R, of one frame's cell averages."""
         breaks = analytic.kinks(self.cell, t)
         ex_R = diagnostics.exact_cell_averages(edges, lambda x: self.reference[0](x, t), breaks)
         ex_h = diagnostics.exact_cell_averages(edges, lambda x: self.reference[1](x, t), breaks)
-        rel_R, linf_R = diagnostics.average_errors(edges, R, ex_R)
-        rel_h, _ = diagnostics.average_errors(edges, h, ex_h)
-        return {"rel_l1_R": rel_R, "linf_R": linf_R, "rel_l1_h_tilde": rel_h}
+        e_R, n_R, linf_R = diagnostics.average_errors(edges, R, ex_R)
+        e_h, n_h, _ = diagnostics.average_errors(edges, h, ex_h)
+        return {"R": (e_R, n_R), "h_tilde": (e_h, n_h), "linf_R": linf_R}
+
+
+def relative_errors(frames: list[dict], i1: int) -> dict:
+    """rel. L1 at t₁ (against its own norm) and over all frames, each frame against
+    max(its norm, 5% of the largest norm): R → 0 at t_end, where a plain ratio means nothing."""
+    out = {}
+    for name in ("R", "h_tilde"):
+        errs, norms = [f[name][0] for f in frames], [f[name][1] for f in frames]
+        out[f"rel_l1_{name}"] = errs[i1] / norms[i1]
+        out[f"rel_l1_{name}_full"] = max(diagnostics.floored_relative(errs, norms))
+    return out
 
 
 # -- finite elements --------------------------------------------------------------------
@@ -129,12 +141,13 @@ def _baseline_run(measure: Measure, m: Method, cells: int, times: list[float]):
 # -- the ladder -------------------------------------------------------------------------
 def _row(measure: Measure, m: Method, cells: int, times: list[float], i1: int, res: dict) -> dict:
     errs = [measure.errors(res["edges"], t, R, h) for t, (R, h, _) in zip(times, res["frames"])]
+    rel = relative_errors(errs, i1)
     R_max = measure.events["R_max"]
     row = {"scheme": m.name, "kind": "baseline" if m.baseline else "fe", "cells": cells, "dofs": res["dofs"],
            "steps": res["steps_at"][i1], "wall_s": res["wall_at"][i1], "jit_s": res["jit"], "jit_cold_s": None,
-           **errs[i1], "R_max_err": (res["frames"][i1][2] - R_max) / R_max,
-           "rel_l1_R_full": max(e["rel_l1_R"] for e in errs),
-           "rel_l1_h_tilde_full": max(e["rel_l1_h_tilde"] for e in errs),
+           "rel_l1_R": rel["rel_l1_R"], "linf_R": errs[i1]["linf_R"], "rel_l1_h_tilde": rel["rel_l1_h_tilde"],
+           "R_max_err": (res["frames"][i1][2] - R_max) / R_max,
+           "rel_l1_R_full": rel["rel_l1_R_full"], "rel_l1_h_tilde_full": rel["rel_l1_h_tilde_full"],
            "linf_R_full": max(e["linf_R"] for e in errs),
            "steps_full": res["steps_at"][-1], "wall_full_s": res["wall_at"][-1], "mass_balance": res["mass"]}
     return row

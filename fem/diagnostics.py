@@ -94,9 +94,8 @@ def fe_cell_averages(vertex_x: np.ndarray, node_x: np.ndarray, nodal: np.ndarray
     return vals @ (0.5 * w)
 
 
-def average_errors(edges: np.ndarray, approx: np.ndarray, exact: np.ndarray) -> tuple[float, float]:
-    """(relative L1, L∞) of cell averages: Σ|ū_h − ū|Δx / Σ|ū|Δx and max |ū_h − ū|."""
+def average_errors(edges: np.ndarray, approx: np.ndarray, exact: np.ndarray) -> tuple[float, float, float]:
+    """(Σ|ū_h − ū|Δx, Σ|ū|Δx, max |ū_h − ū|) of cell averages: the L1 error, the L1 norm, the L∞ error."""
     dx = np.diff(edges)
     diff = np.abs(approx - exact)
-    norm = float(np.sum(np.abs(exact) * dx))
-    return (float(np.sum(diff * dx)) / norm if norm > 0 else float(np.sum(diff * dx))), float(diff.max())
+    return float(np.sum(diff * dx)), float(np.sum(np.abs(exact) * dx)), float(diff.max())

@@ -1,0 +1,196 @@
+"""`fem convergence`: the common error measure, the baselines, fitted orders, the report files."""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import OPEN_CELL, REPO, run_cli
+from fem import analytic, convergence, diagnostics
+from fem.model import paper_cell
+
+sys.path.insert(0, str(REPO / "benchmarks"))
+import numpy_fv  # noqa: E402
+import pyclaw_mc  # noqa: E402
+
+needs_pyclaw = pytest.mark.skipif(not pyclaw_mc.available(), reason="clawpack is not installed (./dev install-pyclaw)")
+
+
+# -- the error measure -------------------------------------------------------------------
+def test_exact_cell_averages_split_at_kinks():
+    """|x − a| has a kink at a: split there, Gauss is exact; not split, it is not."""
+    edges = np.linspace(0.0, 1.0, 8)
+    a = 0.3141592653589793
+    f = lambda x: np.abs(x - a) ** 3 + x ** 2      # noqa: E731  piecewise cubic
+    lo, hi = edges[:-1], edges[1:]
+
+    def primitive(x):
+        return np.where(x < a, -(a - x) ** 4 / 4, (x - a) ** 4 / 4) + x ** 3 / 3
+    exact = (primitive(hi) - primitive(lo)) / (hi - lo)
+    split = diagnostics.exact_cell_averages(edges, f, breaks=[a])
+    assert np.max(np.abs(split - exact)) < 1e-15
+    unsplit = diagnostics.exact_cell_averages(edges, f)
+    assert np.max(np.abs(unsplit - exact)) > 1e-7
+
+
+def test_fe_cell_averages_exact_for_p2():
+    vertex_x = np.array([[0.0, 1.0], [1.0, 3.0]])
+    node_x = np.array([[0.0, 0.5, 1.0], [1.0, 2.0, 3.0]])
+    p = lambda x: 2 * x ** 2 - x + 1                 # noqa: E731
+    avg = diagnostics.fe_cell_averages(vertex_x, node_x, p(node_x))
+    exact = [(2 / 3 - 1 / 2 + 1), (2 * (27 - 1) / 3 - (9 - 1) / 2 + 2) / 2]
+    assert np.allclose(avg, exact, rtol=1e-15, atol=0)
+
+
+def test_kinks_are_the_fronts():
+    cell = paper_cell()
+    e = analytic.events(cell)
+    t = 0.5 * e["t1"]
+    k = analytic.kinks(cell, t)
+    assert np.isclose(k[0], cell.v_uh * t) and np.isclose(k[1], float(analytic.x_dh(cell, t)), rtol=1e-9)
+
+
+def test_wall_at_error_interpolates_without_extrapolating():
+    rows = [{"rel_l1_R": 1e-2 * (c / 10.0) ** -2, "wall_s": 1e-3 * (c / 10.0) ** 1.5} for c in (10, 20, 40, 80)]
+    # error ∝ c^-2, wall ∝ c^1.5: wall = 1e-3 (err/1e-2)^(-0.75), exact for log-log interpolation
+    assert np.isclose(convergence.wall_at_error(rows, 1e-3), 1e-3 * 10 ** 0.75, rtol=1e-12)
+    assert np.isnan(convergence.wall_at_error(rows, 1e-5))      # beyond the finest run
+    assert np.isnan(convergence.wall_at_error(rows, 1e-1))      # coarser than the coarsest
+
+
+# -- the baselines ---------------------------------------------------------------------
+def _ladder_errors(solve, method, ladder, **kw):
+    cell = paper_cell()
+    t1 = analytic.events(cell)["t1"]
+    R_exact = analytic.reference(cell)[0]
+    errors = []
+    for n in ladder:
+        r = solve(cell, n, [t1], method, **kw)
+        ex = diagnostics.exact_cell_averages(r.edges, lambda x: R_exact(x, t1), analytic.kinks(cell, t1))
+        e, norm, _ = diagnostics.average_errors(r.edges, r.R[0], ex)
+        errors.append(e / norm)
+    return errors
+
+
+def test_numpy_baselines_converge_at_their_orders():
+    ladder = (100, 200, 400, 800)
+    godunov = _ladder_errors(numpy_fv.solve, "numpy-godunov", ladder)
+    muscl = _ladder_errors(numpy_fv.solve, "numpy-muscl", ladder)
+    p_god = -convergence.fit_slope(ladder, godunov)
+    p_muscl = -convergence.fit_slope(ladder, muscl)
+    assert 0.9 < p_god < 1.1                            # measured 0.97-1.0
+    assert p_muscl > 1.2                                # measured 1.3 (limited at the kinks)
+    assert all(m < g for m, g in zip(muscl, godunov))
+
+
+def test_numpy_baseline_conserves_the_total():
+    """∫(h̃ + R) changes only by the outflow: the fluxes are conservative by construction."""
+    cell = paper_cell()
+    fv = numpy_fv.FiniteVolume(cell, 200, muscl=True)
+    h = cell.eta * 0.5 * (fv.edges[1:] + fv.edges[:-1])
+    R = np.zeros(200)
+    total0, outflow, dt = (h + R).sum() * fv.dx, 0.0, 0.05
+    for _ in range(400):
+        dh, dR, q = fv.rhs(h, R)
+        h1, R1 = h + dt * dh, R + dt * dR
+        dh1, dR1, q1 = fv.rhs(h1, R1)
+        h, R = 0.5 * (h + h1 + dt * dh1), 0.5 * (R + R1 + dt * dR1)
+        outflow += 0.5 * dt * (q + q1)
+    assert abs((h + R).sum() * fv.dx + outflow - total0) < 1e-11 * total0
+
+
+@needs_pyclaw
+def test_pyclaw_baseline_fortran_equals_python_and_converges():
+    ladder = (100, 200, 400, 800)
+    fortran = _ladder_errors(pyclaw_mc.solve, "pyclaw-mc", ladder, kernel="fortran")
+    python = _ladder_errors(pyclaw_mc.solve, "pyclaw-mc", ladder[:2], kernel="python")
+    assert np.allclose(fortran[:2], python, rtol=1e-10)     # the same Riemann solver, twice
+    assert -convergence.fit_slope(ladder, fortran) > 1.4    # measured 1.54 (MC limiter)
+    muscl = _ladder_errors(numpy_fv.solve, "numpy-muscl", ladder)
+    assert all(p < m for p, m in zip(fortran, muscl))
+
+
+# -- the command -------------------------------------------------------------------------
+LADDER = "16,24,32,48,64"
+
+
+def _read_csv(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_convergence_command_writes_the_report(tmp_path):
+    schemes = "dg-p1-ssp,dg-p2-ssp,dg-p1-cn,numpy-godunov,numpy-muscl"
+    if pyclaw_mc.available():
+        schemes += ",pyclaw-mc"
+    out = tmp_path / "wp"
+    proc = run_cli("convergence", OPEN_CELL, "--out", out, "--schemes", schemes, "--cells", LADDER,
+                   "--baseline-cells", "100,150,200,300,400", "--until", "t1", "--repeat", "1", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    rows = _read_csv(out / "work_precision.csv")
+    for col in ("scheme", "cells", "dofs", "steps", "wall_s", "jit_s", "rel_l1_R", "linf_R", "rel_l1_h_tilde",
+                "R_max_err", "rel_l1_R_full"):
+        assert col in rows[0]
+    names = schemes.split(",")
+    assert [r["scheme"] for r in rows] == [n for n in names for _ in range(5)]
+    for r in rows:
+        assert float(r["wall_s"]) > 0 and int(r["steps"]) > 0 and float(r["rel_l1_R"]) > 0
+        assert int(r["dofs"]) == (2 * int(r["cells"]) if r["kind"] == "baseline" else int(r["dofs"]))
+    orders = {r["scheme"]: r for r in _read_csv(out / "orders.csv")}
+    assert set(orders) == set(names)
+    assert 1.2 < float(orders["dg-p1-ssp"]["order_R"]) < 2.2
+    assert 0.8 < float(orders["numpy-godunov"]["order_R"]) < 1.2
+    for o in orders.values():
+        assert np.isfinite(float(o["order_R"])) and int(o["points"]) == 5
+    ratios = _read_csv(out / "ratios.csv")
+    assert [float(r["level"]) for r in ratios] == [1e-3, 1e-4, 1e-5]
+    assert "numpy-muscl_over_fe" in ratios[0]
+    assert (out / "work_precision.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    info = json.loads((out / "work_precision.json").read_text())
+    assert info["rows"] and info["orders"] and "ratios" in info
+    assert "| rel. L1 of R at t₁ |" in proc.stdout
+
+
+def test_convergence_full_avalanche_columns(tmp_path):
+    """To t_end: the *_full columns are the largest errors over the frames, so ≥ those at t1."""
+    out = tmp_path / "wp"
+    proc = run_cli("convergence", OPEN_CELL, "--out", out, "--schemes", "dg-p1-ssp,numpy-muscl", "--cells",
+                   "20,40", "--baseline-cells", "50,100", "--repeat", "1", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    for r in _read_csv(out / "work_precision.csv"):
+        assert float(r["rel_l1_R_full"]) >= float(r["rel_l1_R"])
+        assert int(r["steps_full"]) > int(r["steps"]) and float(r["wall_full_s"]) > float(r["wall_s"])
+        if r["kind"] == "fe":
+            assert abs(float(r["mass_balance"])) < 1e-11
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--schemes", "dg-p9"], "unknown scheme"),
+    (["--cells", "20"], "at least 2 increasing"),
+    (["--cells", "40,20"], "at least 2 increasing"),
+    (["--cells", "a,b"], "comma-separated integers"),
+    (["--repeat", "0"], "--repeat must be"),
+])
+def test_convergence_bad_input(tmp_path, args, message):
+    proc = run_cli("convergence", OPEN_CELL, "--out", tmp_path / "wp", *args)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "wp").exists()
+
+
+def test_convergence_refuses_a_scene_without_reference(tmp_path):
+    proc = run_cli("convergence", OPEN_CELL.with_name("interpolated.toml"), "--out", tmp_path / "wp")
+    assert proc.returncode == 2 and "no exact or reference solution" in proc.stderr
+    assert not (tmp_path / "wp").exists()
+
+
+def test_convergence_keeps_an_existing_folder(tmp_path):
+    out = tmp_path / "wp"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    proc = run_cli("convergence", OPEN_CELL, "--out", out, "--schemes", "numpy-godunov",
+                   "--baseline-cells", "20,40", "--until", "t1")
+    assert proc.returncode == 2 and "exists" in proc.stderr
+    assert (out / "keep.txt").read_text() == "mine"

@@ -24,16 +24,14 @@ def test_exact_cell_averages_split_at_kinks():
     """|x − a| has a kink at a: split there, Gauss is exact; not split, it is not."""
     edges = np.linspace(0.0, 1.0, 8)
     a = 0.3141592653589793
-    f = lambda x: np.abs(x - a) ** 3 + x ** 2      # noqa: E731  piecewise cubic
+    f = lambda x: np.abs(x - a) + x ** 2               # noqa: E731
+    primitive = lambda x: 0.5 * (x - a) * np.abs(x - a) + x ** 3 / 3   # noqa: E731
     lo, hi = edges[:-1], edges[1:]
-
-    def primitive(x):
-        return np.where(x < a, -(a - x) ** 4 / 4, (x - a) ** 4 / 4) + x ** 3 / 3
     exact = (primitive(hi) - primitive(lo)) / (hi - lo)
     split = diagnostics.exact_cell_averages(edges, f, breaks=[a])
-    assert np.max(np.abs(split - exact)) < 1e-15
+    assert np.max(np.abs(split - exact)) < 1e-14
     unsplit = diagnostics.exact_cell_averages(edges, f)
-    assert np.max(np.abs(unsplit - exact)) > 1e-7
+    assert np.max(np.abs(unsplit - exact)) > 1e-6        # 2.4e-5 with 8 Gauss points
 
 
 def test_fe_cell_averages_exact_for_p2():

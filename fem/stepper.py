@@ -29,6 +29,11 @@ from .errors import SolverError
 log = logging.getLogger(__name__)
 
 QUADRATURE_TS = {"theta", "cn", "beuler"}
+# Values below the smallest normal double are set to 0 after each step.  Ahead of and behind
+# the avalanche the upwind schemes let h̃ and R decay geometrically towards their exact value
+# 0; once they become subnormal, every kernel that touches them runs several times slower
+# (stage III of the paper's case: 0.7 ms against 0.3 ms per step at 500 cells).
+SUBNORMAL = np.finfo(float).tiny
 
 
 @dataclass
@@ -427,6 +432,9 @@ class TimeStepper:
         t = ts.getTime()
         dt = t - self.t_prev                     # the step just taken (getTimeStep is the next one)
         self.t_prev = t
+        subnormal = np.abs(own) < SUBNORMAL
+        if subnormal.any():
+            own[subnormal] = 0.0
         R = self.disc.R_values(own)
         signum = float((self.stop_flag.signum if self.stop_flag else None) or 0)
         local = np.array([signum, 0.0 if np.isfinite(a).all() else 1.0,

@@ -85,9 +85,11 @@ class FiniteVolume:
 
     def rhs(self, h, R):
         if self.muscl:
-            # ghosts: inflow h̃ = 0 at x = 0, R = 0 at x = L; linear extrapolation of what leaves
-            hg = np.concatenate(([0.0], h, [2 * h[-1] - h[-2]]))
-            Rg = np.concatenate(([2 * R[0] - R[1]], R, [0.0]))
+            # ghosts for the boundary cells' slopes: mirrored about the inflow values h̃ = 0 at
+            # x = 0 and R = 0 at x = L, linear extrapolation of what leaves; the boundary face
+            # states below are the inflow values themselves
+            hg = np.concatenate(([-h[0]], h, [2 * h[-1] - h[-2]]))
+            Rg = np.concatenate(([2 * R[0] - R[1]], R, [-R[-1]]))
             sh = minmod(hg[1:-1] - hg[:-2], hg[2:] - hg[1:-1])
             sR = minmod(Rg[1:-1] - Rg[:-2], Rg[2:] - Rg[1:-1])
             hL = np.concatenate(([0.0], h + 0.5 * sh))           # left state at faces 0..n

@@ -44,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--cells", help="comma-separated mesh ladder for every FE scheme (default: one per scheme)")
     c.add_argument("--baseline-cells", help="comma-separated mesh ladder for the baselines")
     c.add_argument("--until", choices=("t1", "t_end"), default="t_end",
-                   help="run to t1 only, or on through the scene's output times to t_end (the *_full columns)")
+                   help="stop at t1 (with the scene's output times before it), or go on through them to t_end (the *_full columns)")
     c.add_argument("--repeat", type=int, default=3, help="repeat runs shorter than 1 s, keep the fastest (default 3)")
     c.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     c.add_argument("--quiet", action="store_true")

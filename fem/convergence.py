@@ -13,10 +13,14 @@ finite elements and for the baselines alike:
   error of the largest value of the discrete R at t₁ (FE nodal values, FV cell values)
   against R_max.  The ``*_full`` columns are the largest errors over the scene's
   output times up to t_end (the whole avalanche);
-* the **wall time** ``wall_s`` is the solve time from t = 0 to t₁, with a warm JIT cache
-  (each finite-element scheme is compiled first, and that cold compile time is
-  ``jit_cold_s``); ``jit_s`` is the JIT/set-up time of the row itself; runs shorter than
-  a second are repeated and the fastest is kept.
+* the **wall time** ``wall_s`` is the solve time from t = 0 to t₁: for the finite
+  elements ``TS.solve`` with a warm JIT cache (each scheme is compiled, or loaded from the
+  FFCx cache, first: ``jit_cold_s``), for the baselines their time-stepping loop.
+  ``jit_s`` is the row's own JIT time (FE: cache loads) or set-up time (baselines: for
+  PyClaw the solver, state and Fortran module).  A solve to t₁ shorter than 1 s is timed
+  again, to t₁ only, up to ``repeat`` times in all, and the fastest is kept.
+* all methods run on uniform meshes of the scene's cell (the scene's grading and mesh file
+  are not used); the report runs on one process.
 
 Baselines (``benchmarks/``, not dependencies of fem): ``numpy-godunov``, ``numpy-muscl``
 and ``pyclaw-mc`` (optional, needs clawpack).  Outputs: ``work_precision.csv`` (a row per
@@ -87,7 +91,7 @@ def relative_errors(frames: list[dict], i1: int) -> dict:
 def _fe_scene(scene: Scene, m: Method, cells: int, times: list[float]) -> Scene:
     new = dataclasses.replace(
         scene, name=f"{scene.name}-{m.name}-{cells}",
-        mesh=dataclasses.replace(scene.mesh, cells=cells, file=None),
+        mesh=dataclasses.replace(scene.mesh, cells=cells, file=None, grading=1.0),   # uniform, as the baselines
         scheme=dataclasses.replace(scene.scheme, family=m.family, degree=m.degree, ts=m.ts, cfl=m.cfl),
         output=dataclasses.replace(scene.output, times=tuple(repr(float(t)) for t in times), fields=False))
     validate(new)
@@ -158,8 +162,7 @@ def run_ladders(scene: Scene, chosen: list[Method], until: str = "t_end", repeat
     """Every run of every method; rows on rank 0 (finite elements run on `comm`)."""
     measure = Measure(scene)
     t1 = measure.events["t1"]
-    times = [t1] if until == "t1" else sorted(set([t1] + scene.output_times()))
-    times = [t for t in times if t > 0]
+    times = [t for t in sorted(set([t1] + scene.output_times())) if t > 0 and (until != "t1" or t <= t1)]
     i1 = times.index(t1)
     rows: list[dict] = []
     total = sum(len(m.cells) for m in chosen)
@@ -184,15 +187,15 @@ def _ladders(scene, chosen, repeat, comm, measure, times, i1, rows, total) -> No
             jit_cold = warm["jit"] if warm else None
             log.debug("%s: warm-up in %.2f s", m.name, time.perf_counter() - t0)
         for cells in m.cells:
-            best = None
-            for attempt in range(max(1, repeat)):
-                res = (_baseline_run(measure, m, cells, times) if m.baseline
-                       else _fe_run(scene, m, cells, times, comm))
-                if comm.rank == 0 and (best is None or res["wall_at"][i1] < best["wall_at"][i1]):
-                    best = res
-                slow = comm.bcast(res["wall_at"][-1] if comm.rank == 0 else None, root=0)
-                if slow > 1.0:
+            def once(ts):
+                return (_baseline_run(measure, m, cells, ts) if m.baseline
+                        else _fe_run(scene, m, cells, ts, comm))
+            best = once(times)
+            # a short solve to t1 is timed again (to t1 only) and the fastest is kept
+            for _ in range(repeat - 1):
+                if best["wall_at"][i1] >= 1.0:
                     break
+                best["wall_at"][i1] = min(best["wall_at"][i1], once(times[:i1 + 1])["wall_at"][i1])
             done += 1
             if comm.rank == 0:
                 row = _row(measure, m, cells, times, i1, best)
@@ -230,17 +233,19 @@ def orders(rows: list[dict]) -> list[dict]:
 
 
 def wall_at_error(rs: list[dict], level: float) -> float:
-    """Wall time at which a method reaches rel_l1_R = level, interpolated log-log between the
-    two runs that bracket it; NaN if the ladder does not reach it (no extrapolation)."""
-    pts = sorted(((r["rel_l1_R"], r["wall_s"]) for r in rs if r["rel_l1_R"] > 0 and r["wall_s"] > 0),
-                 key=lambda p: -p[0])
+    """Wall time at which a method reaches rel_l1_R = level: along its ladder (by cells), the
+    first pair of neighbouring runs whose errors bracket the level, interpolated log-log;
+    NaN if the ladder does not reach it (no extrapolation)."""
+    pts = [(r["rel_l1_R"], r["wall_s"]) for r in sorted(rs, key=lambda r: r["cells"])
+           if r["rel_l1_R"] > 0 and r["wall_s"] > 0]
     for (e0, w0), (e1, w1) in zip(pts, pts[1:]):
-        if e1 <= level <= e0 and e0 > e1:
+        if e0 == level:
+            return float(w0)
+        if e1 <= level < e0:
             f = (np.log(level) - np.log(e0)) / (np.log(e1) - np.log(e0))
             return float(np.exp(np.log(w0) + f * (np.log(w1) - np.log(w0))))
-    for e, w in pts:
-        if e == level:
-            return float(w)
+    if pts and pts[-1][0] == level:
+        return float(pts[-1][1])
     return float("nan")
 
 
@@ -317,6 +322,9 @@ def markdown_ratios(ratio_rows: list[dict]) -> str:
 def run_report(scene: Scene, out: Path, chosen: list[Method], until: str, repeat: int, overwrite: bool,
                command: str, comm=MPI.COMM_WORLD) -> dict | None:
     """The whole command: ladders, then the outputs written through a temporary folder."""
+    if comm.size > 1:
+        raise SceneError("fem convergence times every method on one process; run it without mpirun "
+                         "(fem sweep and benchmarks/strong_scaling.py are the parallel commands)")
     Measure(scene)                                   # refuse a scene without a reference before any work
     for m in chosen:
         if m.baseline:

@@ -110,10 +110,13 @@ class Discretisation:
         so that R is a strided view of the state; None otherwise."""
         k = self.scheme.degree + 1
         block = 2 * k
-        if self.scheme.family != "dg" or self.n_owned % block or len(R_dofs) * 2 != self.n_owned:
-            return None
-        expected = (np.arange(self.n_owned // block)[:, None] * block + k + np.arange(k)).ravel()
-        return (block, k, k) if np.array_equal(R_dofs, expected) else None
+        ok = self.scheme.family == "dg" and self.n_owned % block == 0 and len(R_dofs) * 2 == self.n_owned
+        if ok:
+            expected = (np.arange(self.n_owned // block)[:, None] * block + k + np.arange(k)).ravel()
+            ok = bool(np.array_equal(R_dofs, expected))
+        # the same choice on every rank: the collective calls of the stepper depend on it
+        ok = self.mesh.comm.allreduce(ok, op=MPI.LAND)
+        return (block, k, k) if ok else None
 
     def R_values(self, owned_array: np.ndarray) -> np.ndarray:
         """The owned R values, in the order of R_dofs (a view, without copy, where possible)."""

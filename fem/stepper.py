@@ -138,18 +138,22 @@ class PositivityLimiter:
         """For DG-P2 with R a strided view: the columns (vertex, vertex, midpoint) of each cell's
         R values in that view, or None (then every step runs the full test)."""
         probe = disc.R_values(np.arange(disc.n_owned, dtype=float))
-        if probe.ndim != 2 or probe.shape[1] != 3:
-            return None
-        VR, to_W = disc.sub[R_FIELD]
-        x = np.full(disc.n_owned, np.nan)
-        owned = to_W < disc.n_owned
-        x[to_W[owned]] = compat.dof_x(VR)[owned]
-        xc = disc.R_values(x)
-        mid = np.argmin(np.abs(xc - xc.mean(axis=1, keepdims=True)), axis=1)
-        if not np.all(mid == mid[0]) or not np.allclose(xc[:, mid[0]], 0.5 * (xc.sum(axis=1) - xc[:, mid[0]])):
-            return None
-        ends = [j for j in range(3) if j != mid[0]]
-        return ends[0], ends[1], int(mid[0])
+        columns = None
+        if probe.ndim == 2 and probe.shape[1] == 3:
+            VR, to_W = disc.sub[R_FIELD]
+            x = np.full(disc.n_owned, np.nan)
+            owned = to_W < disc.n_owned
+            x[to_W[owned]] = compat.dof_x(VR)[owned]
+            xc = disc.R_values(x)
+            mid = np.argmin(np.abs(xc - xc.mean(axis=1, keepdims=True)), axis=1)
+            if len(mid) == 0:
+                columns = (0, 1, 2)              # no cells on this rank: any order will do
+            elif np.all(mid == mid[0]) and np.allclose(xc[:, mid[0]], 0.5 * (xc.sum(axis=1) - xc[:, mid[0]])):
+                ends = [j for j in range(3) if j != mid[0]]
+                columns = (ends[0], ends[1], int(mid[0]))
+        # the same choice on every rank (may_be_negative is collective only when it is used)
+        agreed = disc.mesh.comm.allgather(columns)
+        return columns if all(c == agreed[0] for c in agreed) and columns is not None else None
 
     def may_be_negative(self, a: np.ndarray, R_bottom: float) -> bool:
         """False only if R ≥ 0 everywhere in every cell (collective).  For DG-P2,
@@ -452,7 +456,8 @@ class TimeStepper:
                             f"{ts.getStepNumber()}, t = {t:.6g}, dt = {dt:.3g}")
             ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
             return
-        # P0/P1 DG and CG are non-negative iff their nodal values are; P2 DG may dip between nodes
+        # DG-P0/P1 are non-negative iff their nodal values are, and the CG device only looks at
+        # nodal values; DG-P2 may dip between nodes (may_be_negative tests a bound)
         if self.limiter is not None and self.limiter.may_be_negative(own, R_bottom):
             limited = self.limiter.apply(own)
             self.record.limited_cells += limited

@@ -142,13 +142,15 @@ def run_cases(cases: list[Case], ranks_per_scene: int, comm=MPI.COMM_WORLD) -> l
                 result, failure = run(case.scene, out=None, progress=False, comm=sub), None
             except (SolverError, SceneError) as exc:
                 result, failure = None, str(exc)
+            except Exception as exc:             # recorded, so that every group reaches the gather
+                result, failure = None, f"{type(exc).__name__}: {exc}"
             rows.append(_row(case, result, failure, sub.size, time.perf_counter() - t0))
             log.info("sweep: group 0 finished %d/%d (case %d: %s, %.1f s)", k + 1, len(mine), case.index,
                      rows[-1]["status"], rows[-1]["wall_s"])
     finally:
         run_log.setLevel(level)
-        gathered = comm.gather(rows if sub.rank == 0 else [], root=0)
-        sub.Free()
+    # the sub-communicator is not freed: PETSc objects of the last run may still hold it
+    gathered = comm.gather(rows if sub.rank == 0 else [], root=0)
     if comm.rank != 0:
         return None
     return sorted((r for part in gathered for r in part), key=lambda r: r["case"])

@@ -48,12 +48,35 @@ def test_sweep_on_two_ranks_equals_serial(tmp_path, rps):
                                                            ("1000.0", "0.05"), ("1000.0", "0.1")]
     for ra, rb in zip(a, b):
         assert rb["status"] == "ok" and int(rb["ranks"]) == rps
-        assert abs(float(ra["R_max"]) - float(rb["R_max"])) <= 1e-12 * float(ra["R_max"])
+        for key in ("R_max", "t_Qmax", "max_rel_l1_R", "outflow_total"):
+            assert abs(float(ra[key]) - float(rb[key])) <= 1e-12 * abs(float(ra[key])), key
+        assert ra["steps"] == rb["steps"]
         assert abs(float(rb["R_max_rel_err"])) < 2e-2          # 60 cells against the closed form
         assert abs(float(rb["mass_balance"])) < 1e-11
     # R_max depends on η L only (seed Eq. Rmax): cases 1 and 2 have the same product
     assert float(b[1]["R_max_exact"]) == pytest.approx(float(b[2]["R_max_exact"]), rel=1e-14)
     assert (tmp_path / "par" / "sweep.png").is_file()
+
+
+@pytest.mark.mpi
+@needs_mpi
+def test_a_failing_case_is_a_row_and_exit_2(tmp_path):
+    """Case 1 (400 cells, ξ' = 0.01, explicit) is stopped by the CFL guard on its own rank;
+    the other rank's case finishes, the table is written, the command exits 2."""
+    sweep = _write(tmp_path, f'''scene = "{OPEN_CELL}"
+[set]
+"model.exchange" = "interpolated"
+"model.xi_prime" = 0.01
+"cell.R0" = 10.0
+"output.times" = ["0.05*t1"]
+[vary]
+"mesh.cells" = [200, 400]
+''')
+    proc = run_cli("sweep", sweep, "--out", tmp_path / "out", "--quiet", ranks=2)
+    assert proc.returncode == 2 and "1 of 2 sweep case(s) failed (1)" in proc.stderr, proc.stderr
+    rows = _rows(tmp_path / "out")
+    assert rows[0]["status"] == "ok" and rows[1]["status"].startswith("failed: explicit CFL")
+    assert rows[1]["R_max"] == ""
 
 
 @pytest.mark.parametrize("text, message", [

@@ -52,11 +52,37 @@ def test_kinks_are_the_fronts():
 
 
 def test_wall_at_error_interpolates_without_extrapolating():
-    rows = [{"rel_l1_R": 1e-2 * (c / 10.0) ** -2, "wall_s": 1e-3 * (c / 10.0) ** 1.5} for c in (10, 20, 40, 80)]
+    rows = [{"cells": c, "rel_l1_R": 1e-2 * (c / 10.0) ** -2, "wall_s": 1e-3 * (c / 10.0) ** 1.5} for c in (10, 20, 40, 80)]
     # error ∝ c^-2, wall ∝ c^1.5: wall = 1e-3 (err/1e-2)^(-0.75), exact for log-log interpolation
     assert np.isclose(convergence.wall_at_error(rows, 1e-3), 1e-3 * 10 ** 0.75, rtol=1e-12)
     assert np.isnan(convergence.wall_at_error(rows, 1e-5))      # beyond the finest run
     assert np.isnan(convergence.wall_at_error(rows, 1e-1))      # coarser than the coarsest
+
+
+def test_wall_at_error_follows_the_ladder():
+    """A ladder whose error stalls: the first crossing along the ladder counts, between
+    neighbouring meshes, not the runs nearest in error."""
+    rows = [{"cells": 10, "rel_l1_R": 1e-3, "wall_s": 0.1}, {"cells": 20, "rel_l1_R": 1e-4, "wall_s": 0.2},
+            {"cells": 40, "rel_l1_R": 1.2e-4, "wall_s": 0.5}]
+    w = convergence.wall_at_error(rows, 1.1e-4)
+    f = np.log(1.1e-4 / 1e-3) / np.log(1e-4 / 1e-3)
+    assert np.isclose(w, 0.1 * 2.0 ** f, rtol=1e-12)
+    shuffled = [rows[2], rows[0], rows[1]]
+    assert convergence.wall_at_error(shuffled, 1.1e-4) == w
+
+
+def test_ratios_pick_the_fastest_scheme():
+    def ladder(name, kind, e0, w0):
+        return [{"scheme": name, "kind": kind, "cells": c, "rel_l1_R": e0 * (c / 10) ** -2,
+                 "wall_s": w0 * (c / 10) ** 1.5} for c in (10, 20, 40, 80, 160)]
+    rows = (ladder("fe-a", "fe", 1e-2, 1e-3) + ladder("fe-b", "fe", 1e-2, 2e-3)
+            + ladder("numpy-muscl", "baseline", 1e-2, 4e-3) + ladder("pyclaw-mc", "baseline", 1e-2, 5e-4))
+    out = convergence.ratios(rows, levels=(1e-3, 1e-4))
+    for r in out:
+        assert r["best_fe"] == "fe-a"
+        assert np.isclose(r["numpy-muscl_over_fe"], 4.0) and np.isclose(r["pyclaw-mc_over_fe"], 0.5)
+    table = convergence.markdown_ratios(out)
+    assert "| 1e-03 | fe-a |" in table and "| 4.00 |" in table and "| 2.00 |" in table
 
 
 # -- the baselines ---------------------------------------------------------------------
@@ -134,9 +160,22 @@ def test_convergence_command_writes_the_report(tmp_path):
         assert col in rows[0]
     names = schemes.split(",")
     assert [r["scheme"] for r in rows] == [n for n in names for _ in range(5)]
+    per_cell = {"dg-p1-ssp": 4, "dg-p2-ssp": 6, "dg-p1-cn": 4, "numpy-godunov": 2, "numpy-muscl": 2, "pyclaw-mc": 2}
     for r in rows:
         assert float(r["wall_s"]) > 0 and int(r["steps"]) > 0 and float(r["rel_l1_R"]) > 0
-        assert int(r["dofs"]) == (2 * int(r["cells"]) if r["kind"] == "baseline" else int(r["dofs"]))
+        assert int(r["dofs"]) == per_cell[r["scheme"]] * int(r["cells"])
+    # the table's ratios are those of its own rows
+    ratio_rows = _read_csv(out / "ratios.csv")
+    as_numbers = [{k: (float(v) if k in ("rel_l1_R", "wall_s") else (int(v) if k == "cells" else v))
+                   for k, v in r.items()} for r in rows]
+    for rr in ratio_rows:
+        level = float(rr["level"])
+        if rr["best_fe"]:
+            fe = convergence.wall_at_error([r for r in as_numbers if r["scheme"] == rr["best_fe"]], level)
+            assert np.isclose(float(rr["best_fe_wall_s"]), fe)
+            muscl = convergence.wall_at_error([r for r in as_numbers if r["scheme"] == "numpy-muscl"], level)
+            if np.isfinite(muscl):
+                assert np.isclose(float(rr["numpy-muscl_over_fe"]), muscl / fe)
     orders = {r["scheme"]: r for r in _read_csv(out / "orders.csv")}
     assert set(orders) == set(names)
     assert 1.2 < float(orders["dg-p1-ssp"]["order_R"]) < 2.2
@@ -153,14 +192,20 @@ def test_convergence_command_writes_the_report(tmp_path):
 
 
 def test_convergence_full_avalanche_columns(tmp_path):
-    """To t_end: the *_full columns are the largest errors over the frames, so ≥ those at t1."""
-    out = tmp_path / "wp"
-    proc = run_cli("convergence", OPEN_CELL, "--out", out, "--schemes", "dg-p1-ssp,numpy-muscl", "--cells",
-                   "20,40", "--baseline-cells", "50,100", "--repeat", "1", "--quiet")
-    assert proc.returncode == 0, proc.stderr
-    for r in _read_csv(out / "work_precision.csv"):
-        assert float(r["rel_l1_R_full"]) >= float(r["rel_l1_R"])
-        assert int(r["steps_full"]) > int(r["steps"]) and float(r["wall_full_s"]) > float(r["wall_s"])
+    """To t_end: the t1 columns equal those of a run that stops at t1, the *_full columns are
+    the later frames' larger errors, and the FE mass balance holds over the whole avalanche."""
+    common = ["--schemes", "dg-p1-ssp,numpy-muscl", "--cells", "20,40", "--baseline-cells", "50,100",
+              "--repeat", "1", "--quiet"]
+    full = run_cli("convergence", OPEN_CELL, "--out", tmp_path / "full", *common)
+    assert full.returncode == 0, full.stderr
+    short = run_cli("convergence", OPEN_CELL, "--out", tmp_path / "t1", *common, "--until", "t1")
+    assert short.returncode == 0, short.stderr
+    for r, q in zip(_read_csv(tmp_path / "full" / "work_precision.csv"), _read_csv(tmp_path / "t1" / "work_precision.csv")):
+        assert (r["scheme"], r["cells"]) == (q["scheme"], q["cells"])
+        assert float(r["rel_l1_R"]) == float(q["rel_l1_R"])          # the same steps up to t1
+        assert float(r["rel_l1_R_full"]) >= float(q["rel_l1_R_full"]) >= float(q["rel_l1_R"])
+        assert float(r["rel_l1_R_full"]) > 2 * float(r["rel_l1_R"])          # stage III is harder
+        assert int(r["steps_full"]) > 5 * int(r["steps"])
         if r["kind"] == "fe":
             assert abs(float(r["mass_balance"])) < 1e-11
 
@@ -192,3 +237,13 @@ def test_convergence_keeps_an_existing_folder(tmp_path):
                    "--baseline-cells", "20,40", "--until", "t1")
     assert proc.returncode == 2 and "exists" in proc.stderr
     assert (out / "keep.txt").read_text() == "mine"
+
+
+@pytest.mark.mpi
+@pytest.mark.skipif(__import__("shutil").which("mpirun") is None, reason="no mpirun")
+def test_convergence_refuses_mpirun(tmp_path):
+    """Timings of one process each: under mpirun the methods would compete for the cores."""
+    proc = run_cli("convergence", OPEN_CELL, "--out", tmp_path / "wp", "--schemes", "numpy-godunov",
+                   "--baseline-cells", "20,40", ranks=2)
+    assert proc.returncode == 2 and "one process" in proc.stderr
+    assert not (tmp_path / "wp").exists()

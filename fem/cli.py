@@ -45,7 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--baseline-cells", help="comma-separated mesh ladder for the baselines")
     c.add_argument("--until", choices=("t1", "t_end"), default="t_end",
                    help="stop at t1 (with the scene's output times before it), or go on through them to t_end (the *_full columns)")
-    c.add_argument("--repeat", type=int, default=3, help="repeat runs shorter than 1 s, keep the fastest (default 3)")
+    c.add_argument("--repeat", type=int, default=5,
+                   help="time a solve to t1 shorter than 1 s this many times in all, keep the fastest (default 5)")
     c.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     c.add_argument("--quiet", action="store_true")
     sw = sub.add_parser("sweep", help="a parameter sweep over scenes, spread across the MPI ranks; one table")

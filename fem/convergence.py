@@ -157,7 +157,7 @@ def _row(measure: Measure, m: Method, cells: int, times: list[float], i1: int, r
     return row
 
 
-def run_ladders(scene: Scene, chosen: list[Method], until: str = "t_end", repeat: int = 3,
+def run_ladders(scene: Scene, chosen: list[Method], until: str = "t_end", repeat: int = 5,
                 comm=MPI.COMM_WORLD) -> list[dict]:
     """Every run of every method; rows on rank 0 (finite elements run on `comm`)."""
     measure = Measure(scene)

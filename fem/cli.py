@@ -215,14 +215,14 @@ def _stability(args) -> int:
 def _convergence(args, argv) -> int:
     from . import convergence
     from . import scene as scene_mod
-
     from .errors import SceneError
+    from .methods import methods
 
     if args.repeat < 1:
         raise SceneError(f"--repeat must be ≥ 1, got {args.repeat}")
     sc = scene_mod.load(args.scene, args.set)
-    chosen = convergence.methods(args.schemes.split(",") if args.schemes else None,
-                                 _ints(args.cells, "--cells"), _ints(args.baseline_cells, "--baseline-cells"))
+    chosen = methods(args.schemes.split(",") if args.schemes else None,
+                     _ints(args.cells, "--cells"), _ints(args.baseline_cells, "--baseline-cells"))
     out = Path(args.out) if args.out else DEFAULT_OUT / f"{sc.name}-work-precision"
     info = convergence.run_report(sc, out, chosen, args.until, args.repeat, args.overwrite,
                                   "fem " + " ".join(argv))

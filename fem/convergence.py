@@ -42,7 +42,7 @@ from mpi4py import MPI
 
 from . import analytic, diagnostics, io
 from .errors import SceneError
-from .methods import ALL_METHODS, BASELINES, FE_METHODS, Method, methods  # noqa: F401
+from .methods import Method
 from .scene import Scene, validate
 
 log = logging.getLogger(__name__)

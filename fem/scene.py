@@ -305,11 +305,11 @@ def _eval(node, names):
     raise SceneError("output times allow numbers, event names, + - * / and parentheses only")
 
 
-def load(path: str | Path, overrides: list[str] = ()) -> Scene:
-    """Read a scene file and apply `section.key=value` overrides (TOML values)."""
+def read_toml(path: str | Path, what: str = "scene") -> dict:
+    """The table of a TOML file; a missing, unreadable, malformed or empty file is a SceneError."""
     p = Path(path)
     if not p.is_file():
-        raise SceneError(f"scene file {str(p)!r} does not exist")
+        raise SceneError(f"{what} file {str(p)!r} does not exist")
     try:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
@@ -317,7 +317,14 @@ def load(path: str | Path, overrides: list[str] = ()) -> Scene:
     except UnicodeDecodeError:
         raise SceneError(f"{p}: not a text file") from None
     if not data:
-        raise SceneError(f"{p}: the scene file is empty")
+        raise SceneError(f"{p}: the {what} file is empty")
+    return data
+
+
+def load(path: str | Path, overrides: list[str] = ()) -> Scene:
+    """Read a scene file and apply `section.key=value` overrides (TOML values)."""
+    p = Path(path)
+    data = read_toml(p)
     for item in overrides:
         apply_override(data, item)
     return from_dict(data, name=p.stem, base_dir=str(p.parent))

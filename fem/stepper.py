@@ -383,26 +383,19 @@ class TimeStepper:
             F.getArray()[0] = q
 
     # -- post-step control ------------------------------------------------------------
-    def _reduce_max(self, values: np.ndarray) -> np.ndarray:
-        """Element-wise maximum over the ranks (one message; none on one rank)."""
+    def _reduce(self, values: np.ndarray, op=MPI.MAX) -> np.ndarray:
+        """Element-wise reduction over the ranks (one message; none on one rank)."""
         if self.comm.size == 1:
             return values
         out = np.empty_like(values)
-        self.comm.Allreduce(values, out, op=MPI.MAX)
-        return out
-
-    def _reduce_sum(self, values: np.ndarray) -> np.ndarray:
-        if self.comm.size == 1:
-            return values
-        out = np.empty_like(values)
-        self.comm.Allreduce(values, out, op=MPI.SUM)
+        self.comm.Allreduce(values, out, op=op)
         return out
 
     def _R_extremes(self, a: np.ndarray) -> tuple[float, float]:
         """(max R, min R) over all ranks."""
         R = self.disc.R_values(a)
         local = np.array([R.max(), -R.min()]) if R.size else np.array([-np.inf, -np.inf])
-        top, neg_bottom = self._reduce_max(local)
+        top, neg_bottom = self._reduce(local)
         return float(top), float(-neg_bottom)
 
     def _cfl_dt(self, R_top: float, rate: float) -> float:
@@ -417,8 +410,8 @@ class TimeStepper:
 
     def _observe(self, t: float, a: np.ndarray, R_top: float, R_bottom: float) -> None:
         rec = self.record
-        q, R_integral = self._reduce_sum(np.array([self.disc.outflow_rate_local(a),
-                                                   self.disc.local_integrals(a)[1]]))
+        q, R_integral = self._reduce(np.array([self.disc.outflow_rate_local(a),
+                                               self.disc.local_integrals(a)[1]]), MPI.SUM)
         rec.t.append(t)
         rec.Q0.append(float(q))
         rec.R_integral.append(float(R_integral))
@@ -426,7 +419,7 @@ class TimeStepper:
             R = self.disc.R_values(a)
             local = self.R_x[int(np.argmax(R))] if R.size and R.max() == R_top else -np.inf
             rec.R_max, rec.t_R_max = R_top, t
-            rec.x_R_max = float(self._reduce_max(np.array([local]))[0])
+            rec.x_R_max = float(self._reduce(np.array([local]))[0])
         rec.R_min = min(rec.R_min, R_bottom)
 
     def _post_step(self, ts) -> None:
@@ -443,7 +436,7 @@ class TimeStepper:
         signum = float((self.stop_flag.signum if self.stop_flag else None) or 0)
         local = np.array([signum, 0.0 if np.isfinite(a).all() else 1.0,
                           R.max() if R.size else -np.inf, -R.min() if R.size else -np.inf, self.R_rate])
-        signum, nonfinite, R_top, neg_bottom, rate = self._reduce_max(local)
+        signum, nonfinite, R_top, neg_bottom, rate = self._reduce(local)
         R_bottom = -neg_bottom
         if signum:
             self.interrupted = int(signum)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import itertools
 import logging
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,12 +61,7 @@ def _override(key: str, value) -> str:
 def load(path: str | Path) -> tuple[list[Case], int]:
     """The cases of a sweep file and its ranks per scene (validated; SceneError otherwise)."""
     p = Path(path)
-    if not p.is_file():
-        raise SceneError(f"sweep file {str(p)!r} does not exist")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"{p}: malformed TOML ({exc})") from None
+    data = scene_mod.read_toml(p, "sweep")
     unknown = set(data) - SWEEP_KEYS
     if unknown:
         raise SceneError(f"{p}: unknown key(s) {', '.join(sorted(unknown))}; a sweep has {', '.join(sorted(SWEEP_KEYS))}")

@@ -1,9 +1,16 @@
-"""Every call that is specific to DOLFINx 0.5.2 lives here.
+"""Every call that differs between the DOLFINx releases fem supports lives here.
 
-Moving to a newer DOLFINx (0.9 on Debian 13) means editing this module only:
-function-space construction (`fem.FunctionSpace` → `fem.functionspace`), the
-mixed element (`ufl.MixedElement` → basix.ufl), `Function.vector` (→
-`x.petsc_vec`), the scatter calls, the JIT options and the XDMF writer.
+fem runs on Debian 12's DOLFINx 0.5.2 and on Debian 13's DOLFINx 0.9.0 from one code.
+Nothing outside this module asks which one it has.  The differences handled here:
+
+* elements: `ufl.FiniteElement`/`MixedElement`/`VectorElement` (0.5) against
+  `basix.ufl.element`/`mixed_element` (0.9), and the mesh's coordinate element;
+* spaces: `fem.FunctionSpace(mesh, element)` against `fem.functionspace`;
+* the PETSc vector of a Function: `Function.vector` against `Function.x.petsc_vec`;
+* the compiled form: `fem.form` is the C++ form (0.5) or wraps it in `_cpp_object` (0.9),
+  and its JIT options are `jit_params` (0.5) or `jit_options` (0.9);
+* ghosting: `create_mesh(..., ghost_mode=)` against a cell partitioner;
+* dof maps and geometry maps: an AdjacencyList (0.5) or a 2-D array (0.9).
 """
 from __future__ import annotations
 
@@ -11,6 +18,7 @@ import contextlib
 import logging
 import time
 
+import dolfinx
 import numpy as np
 import ufl
 from dolfinx import fem as _fem
@@ -19,6 +27,12 @@ from dolfinx import mesh as _mesh
 from dolfinx.fem import petsc as _fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
+
+DOLFINX_VERSION = tuple(int(p) for p in dolfinx.__version__.split(".")[:2])
+# basix.ufl elements, fem.functionspace, x.petsc_vec, wrapped C++ forms, 2-D dof maps (0.8 on)
+BASIX_UFL = DOLFINX_VERSION >= (0, 8)
+if BASIX_UFL:
+    import basix.ufl as _basix_ufl
 
 ScalarType = PETSc.ScalarType
 
@@ -35,8 +49,23 @@ def interval_mesh(comm: MPI.Comm, vertices_x: np.ndarray | None):
     else:
         x = np.zeros((0, 1), dtype=np.float64)
         cells = np.zeros((0, 2), dtype=np.int64)
-    domain = ufl.Mesh(ufl.VectorElement("Lagrange", ufl.interval, 1))
-    return _mesh.create_mesh(comm, cells, x, domain, ghost_mode=_mesh.GhostMode.shared_facet)
+    return _create_mesh(comm, cells, x, _mesh.GhostMode.shared_facet)
+
+
+def _coordinate_domain() -> ufl.Mesh:
+    """The UFL domain of a straight interval mesh: P1 vector coordinates, gdim 1."""
+    if BASIX_UFL:
+        return ufl.Mesh(_basix_ufl.element("Lagrange", "interval", 1, shape=(1,)))
+    return ufl.Mesh(ufl.VectorElement("Lagrange", ufl.interval, 1))
+
+
+def _create_mesh(comm: MPI.Comm, cells: np.ndarray, x: np.ndarray, ghost_mode):
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if BASIX_UFL:
+        partitioner = _mesh.create_cell_partitioner(ghost_mode) if comm.size > 1 else None
+        return _mesh.create_mesh(comm, cells, x, _coordinate_domain(), partitioner=partitioner)
+    return _mesh.create_mesh(comm, cells, x, _coordinate_domain(), ghost_mode=ghost_mode)
 
 
 def uniform_interval_mesh(comm: MPI.Comm, n: int, length: float):
@@ -58,16 +87,33 @@ def jit(timer: dict | None = None):
             timer["jit"] = timer.get("jit", 0.0) + time.perf_counter() - t0
 
 
+def _scalar_element(family: str, degree: int):
+    """A scalar Lagrange element on the interval: family "CG" (continuous) or "DG"."""
+    if family not in ("CG", "DG"):
+        raise ValueError(f"family must be 'CG' or 'DG', got {family!r}")
+    if BASIX_UFL:
+        return _basix_ufl.element("Lagrange", "interval", degree, discontinuous=family == "DG")
+    return ufl.FiniteElement(family, ufl.interval, degree)
+
+
+def _space(mesh, element):
+    if BASIX_UFL:
+        return _fem.functionspace(mesh, element)
+    return _fem.FunctionSpace(mesh, element)
+
+
 def mixed_space(mesh, family: str, degree: int, count: int = 2, timer: dict | None = None):
     """A mixed space of `count` equal scalar Lagrange (CG or DG) fields."""
-    el = ufl.FiniteElement(family, mesh.ufl_cell(), degree)
+    el = _scalar_element(family, degree)
+    mixed = _basix_ufl.mixed_element([el] * count) if BASIX_UFL else ufl.MixedElement([el] * count)
     with jit(timer):
-        return _fem.FunctionSpace(mesh, ufl.MixedElement([el] * count))
+        return _space(mesh, mixed)
 
 
 def scalar_space(mesh, family: str, degree: int, timer: dict | None = None):
+    """A scalar Lagrange space: family "CG" or "DG"."""
     with jit(timer):
-        return _fem.FunctionSpace(mesh, (family, degree))
+        return _space(mesh, _scalar_element(family, degree))
 
 
 def sub_space(W, i: int):
@@ -89,7 +135,8 @@ def function(V, name: str | None = None):
 
 
 def petsc_vector(f) -> PETSc.Vec:
-    return f.vector
+    """The PETSc vector that shares f's memory (owned entries, then ghosts)."""
+    return f.x.petsc_vec if BASIX_UFL else f.vector
 
 
 def scatter_forward(f) -> None:
@@ -103,7 +150,15 @@ JIT_FLAGS = ["-O2", "-Wno-unused-variable", "-Wno-unused-const-variable"]
 def compile_form(ufl_form, timer: dict | None = None):
     """JIT-compile a UFL form once; accumulate the time in timer['jit']."""
     with jit(timer):
-        return _fem.form(ufl_form, jit_params={"cffi_extra_compile_args": JIT_FLAGS})
+        options = {"cffi_extra_compile_args": JIT_FLAGS}
+        if BASIX_UFL:
+            return _fem.form(ufl_form, jit_options=options)
+        return _fem.form(ufl_form, jit_params=options)
+
+
+def cpp_form(compiled):
+    """The C++ form behind a compiled form (0.5: the form itself; 0.9: its _cpp_object)."""
+    return getattr(compiled, "_cpp_object", compiled) if BASIX_UFL else compiled
 
 
 def create_vector(compiled):
@@ -136,12 +191,13 @@ class LinearFormAssembler:
     def __init__(self, compiled, u, b: PETSc.Vec):
         from dolfinx.cpp import fem as cpp_fem
 
-        if len(compiled.coefficients) != 1 or compiled.coefficients[0] is not u._cpp_object:
+        form = cpp_form(compiled)
+        if len(form.coefficients) != 1 or not _same_function(form.coefficients[0], u):
             raise ValueError("LinearFormAssembler needs a form whose only coefficient is u")
-        self._cpp, self.form, self.u, self.b = cpp_fem, compiled, u, b
+        self._cpp, self.form, self.u, self.b = cpp_fem, form, u, b
         saved = u.x.array.copy()
         u.x.array[:] = np.arange(len(saved), dtype=saved.dtype)
-        packed = cpp_fem.pack_coefficients(compiled)
+        packed = cpp_fem.pack_coefficients(form)
         # one gather for all integral types: a flat index, the packed arrays are views of one buffer
         self.index = np.concatenate([np.rint(v).astype(np.intp).ravel() for v in packed.values()])
         self.buffer = np.empty(len(self.index), dtype=saved.dtype)
@@ -150,7 +206,7 @@ class LinearFormAssembler:
             self.coeffs[k] = self.buffer[start:start + v.size].reshape(v.shape)
             start += v.size
         u.x.array[:] = np.random.default_rng(0).standard_normal(len(saved))
-        reference = cpp_fem.pack_coefficients(compiled)
+        reference = cpp_fem.pack_coefficients(form)
         self._gather()
         if any(not np.array_equal(self.coeffs[k], reference[k]) for k in reference):
             raise RuntimeError("LinearFormAssembler: coefficient packing is not a plain gather for this form")
@@ -173,6 +229,10 @@ class LinearFormAssembler:
             self.b.stateIncrease()
 
 
+def _same_function(cpp_coefficient, u) -> bool:
+    return cpp_coefficient is u._cpp_object or cpp_coefficient == u._cpp_object
+
+
 def assemble_matrix_into(A: PETSc.Mat, compiled, bcs=()) -> None:
     A.zeroEntries()
     _fem_petsc.assemble_matrix(A, compiled, bcs=list(bcs))
@@ -192,7 +252,7 @@ def set_bc_residual(F: PETSc.Vec, bcs, x: PETSc.Vec) -> None:
 
 def apply_bc_values(f, bcs) -> None:
     """Set the Dirichlet dofs of a function to their prescribed values."""
-    _fem_petsc.set_bc(f.vector, list(bcs))
+    _fem_petsc.set_bc(petsc_vector(f), list(bcs))
 
 
 def dirichlet_zero(W, i: int, marker):
@@ -219,7 +279,12 @@ def owned_cells(mesh) -> int:
 
 def cell_dofs(V, ncells: int) -> np.ndarray:
     """(ncells, dofs per cell) local dof indices of the first ncells cells."""
-    return np.asarray(V.dofmap.list.array, dtype=np.int32).reshape(-1, V.dofmap.dof_layout.num_dofs)[:ncells]
+    return np.asarray(_adjacency_array(V.dofmap.list), dtype=np.int32).reshape(-1, V.dofmap.dof_layout.num_dofs)[:ncells]
+
+
+def _adjacency_array(adjacency) -> np.ndarray:
+    """The flat array of a dof map or geometry map (0.5: AdjacencyList; 0.9: a 2-D array)."""
+    return np.asarray(adjacency if BASIX_UFL else adjacency.array).ravel()
 
 
 def dof_x(V) -> np.ndarray:
@@ -228,7 +293,7 @@ def dof_x(V) -> np.ndarray:
 
 def cell_vertex_x(mesh, ncells: int) -> np.ndarray:
     """(ncells, 2) sorted vertex coordinates of the first ncells cells."""
-    g = np.asarray(mesh.geometry.dofmap.array, dtype=np.int64).reshape(-1, 2)[:ncells]
+    g = np.asarray(_adjacency_array(mesh.geometry.dofmap), dtype=np.int64).reshape(-1, 2)[:ncells]
     xv = mesh.geometry.x[:, 0][g]
     return np.sort(xv, axis=1)
 
@@ -243,17 +308,14 @@ class SerialXDMF:
 
     def __init__(self, path: str, vertices_x: np.ndarray, cells: np.ndarray):
         self._file = _io.XDMFFile(MPI.COMM_SELF, path, "w")
-        domain = ufl.Mesh(ufl.VectorElement("Lagrange", ufl.interval, 1))
-        self.mesh = _mesh.create_mesh(MPI.COMM_SELF, cells.astype(np.int64),
-                                      vertices_x.reshape(-1, 1), domain)
+        self.mesh = _create_mesh(MPI.COMM_SELF, cells, vertices_x.reshape(-1, 1), _mesh.GhostMode.none)
         self._file.write_mesh(self.mesh)
-        with jit():
-            self.space = _fem.FunctionSpace(self.mesh, ("CG", 1))
+        self.space = scalar_space(self.mesh, "CG", 1)
         # map: P1 dof -> input vertex index
         gidx = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)
         # geometry nodes and P1 dofs coincide for a P1 mesh; match dofs to nodes per cell
-        gd = np.asarray(self.mesh.geometry.dofmap.array).reshape(-1, 2)
-        dd = np.asarray(self.space.dofmap.list.array).reshape(-1, 2)
+        gd = _adjacency_array(self.mesh.geometry.dofmap).reshape(-1, 2)
+        dd = _adjacency_array(self.space.dofmap.list).reshape(-1, 2)
         self._dof_to_input = np.empty(len(gidx), dtype=np.int64)
         self._dof_to_input[dd.ravel()] = gidx[gd.ravel()]
         self._functions: dict[str, _fem.Function] = {}

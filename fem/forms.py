@@ -31,6 +31,7 @@ Inflow values h̃(0) = 0 and R(L) = 0 are strong Dirichlet conditions.
 from __future__ import annotations
 
 import ufl
+from ufl.domain import extract_unique_domain
 
 
 def _side(e, s):
@@ -46,7 +47,7 @@ def downwind_weight(speed, n):
 
 def measures(n):
     """dx, dS, ds bound to the mesh of a facet normal (so that terms that vanish for P0 keep a domain)."""
-    domain = n.ufl_domain()
+    domain = extract_unique_domain(n)
     return (ufl.Measure("dx", domain=domain), ufl.Measure("dS", domain=domain),
             ufl.Measure("ds", domain=domain))
 

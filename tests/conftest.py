@@ -12,6 +12,10 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 OPEN_CELL = REPO / "runs" / "open_cell.toml"
 
+# tests/cross_release compares this release with the other one, so it needs the other
+# release's root: `./dev test-matrix` builds that root and runs it (FEM_CROSS_RELEASE=1)
+collect_ignore = [] if os.environ.get("FEM_CROSS_RELEASE") == "1" else ["cross_release"]
+
 
 def cli_env() -> dict:
     env = dict(os.environ)

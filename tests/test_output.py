@@ -1,11 +1,11 @@
-"""The XDMF output is faithful to DG fields (DOLFINx 0.5.2's own writer averages them)."""
+"""The XDMF output is faithful to DG fields (DOLFINx's own writer is not: 0.5.2 keeps one
+value per vertex, 0.9 refuses a DG field)."""
 import numpy as np
 import pytest
-from dolfinx import fem as dfem
 from dolfinx import io as dio
-from dolfinx.mesh import create_interval
 from mpi4py import MPI
 
+from fem import compat
 from fem.fields import read_fields
 from fem.run import run
 from conftest import small_scene
@@ -31,21 +31,27 @@ def test_written_fields_are_the_dg_nodal_values(degree, tmp_out):
     assert jumps.max() > 1e-6
 
 
-def test_dolfinx_native_writer_would_average(tmp_path):
-    """Why the discontinuous output mesh: DOLFINx 0.5.2 writes a DG1 field with one value per
-    mesh vertex, so each jump between two cells is lost (one side's value survives)."""
+def test_dolfinx_native_writer_is_not_faithful(tmp_path):
+    """Why the discontinuous output mesh: DOLFINx's XDMF writer cannot keep a DG1 field.
+    DOLFINx 0.5.2 writes one value per mesh vertex, so each jump between two cells is lost
+    (one side's value survives); DOLFINx 0.9 refuses the field (its dof layout is not the
+    mesh's)."""
     import h5py
 
-    mesh = create_interval(MPI.COMM_SELF, 4, [0.0, 4.0])
-    V = dfem.FunctionSpace(mesh, ("DG", 1))
-    u = dfem.Function(V)
-    xd = V.tabulate_dof_coordinates()[:, 0]
+    mesh = compat.uniform_interval_mesh(MPI.COMM_SELF, 4, 4.0)
+    V = compat.scalar_space(mesh, "DG", 1)
+    u = compat.function(V, "f")
+    xd = compat.dof_x(V)
     for c in range(4):                      # piecewise constant 0, 1, 2, 3 with jumps
         dofs = V.dofmap.cell_dofs(c)
         u.x.array[dofs] = np.floor(xd[dofs].mean())
-    with dio.XDMFFile(MPI.COMM_SELF, str(tmp_path / "native.xdmf"), "w") as f:
-        f.write_mesh(mesh)
-        f.write_function(u, 0.0)
+    try:
+        with dio.XDMFFile(MPI.COMM_SELF, str(tmp_path / "native.xdmf"), "w") as f:
+            f.write_mesh(mesh)
+            f.write_function(u, 0.0)
+    except RuntimeError as exc:             # DOLFINx 0.9
+        assert "dof layouts do not match" in str(exc)
+        return
     with h5py.File(tmp_path / "native.h5") as h5:
         values = np.asarray(h5["/Function/f/0"])[:, 0]
         xs = np.asarray(h5["/Mesh/mesh/geometry"])[:, 0]

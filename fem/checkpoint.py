@@ -8,6 +8,7 @@ sorted by x, so any number of ranks can read it back):
   TS quadrature of the implicit one);
 * the per-step records (t, Q0, ∫R dx) and the running figures (R_max, R_min, ...);
 * every output frame written so far, so a restarted run rewrites a complete fields.xdmf;
+* the rows of the space–time record so far (fem.spacetime), which the restarted run continues;
 * the scene's physics, mesh and scheme, which a restart must match.
 
 `fem run SCENE --restart DIR` continues from DIR/checkpoint.h5 to the scene's last
@@ -65,6 +66,11 @@ def _write(path, scene, stepper, fields, outflow, extra, result, t, complete_fra
         for n, frames in result.frames.items():
             for k, f in enumerate(frames[:complete_frames]):
                 h5[f"frames/{n}/{k}"] = f
+        rows = result.spacetime.arrays() if result.spacetime is not None else None
+        if rows is not None:
+            for k, v in rows.items():
+                h5[f"spacetime/{k}"] = v
+            h5["spacetime"].attrs.update(result.spacetime.checkpoint_attrs())
     os.replace(tmp, path)
 
 
@@ -86,6 +92,10 @@ class Checkpoint:
                 self.frame_times = list(np.asarray(h5["frames/times"]))
                 self.frames = {n: [np.asarray(h5[f"frames/{n}/{k}"]) for k in range(len(self.frame_times))]
                                for n in self.state}
+                self.spacetime, self.spacetime_attrs = None, {}
+                if "spacetime" in h5:
+                    self.spacetime = {k: np.asarray(h5[f"spacetime/{k}"]) for k in h5["spacetime"]}
+                    self.spacetime_attrs = dict(h5["spacetime"].attrs)
             for key in ("scene", "t", "step", "dt_cfl", "outflow"):
                 if key not in self.attrs:
                     raise KeyError(key)
@@ -106,7 +116,8 @@ class Checkpoint:
                              f"(t = {self.t:.6g}); add no output times before it")
 
     def restore(self, stepper, layouts, result) -> None:
-        """Put the state, time, Δt, outflow and records back into a fresh stepper."""
+        """Put the state, time, Δt, outflow and records back into a fresh stepper, and the
+        space–time rows into result.spacetime (collective)."""
         disc = stepper.disc
         for n, lay in layouts.items():
             lay.scatter(self.state[n], disc.u.x.array)
@@ -115,3 +126,5 @@ class Checkpoint:
                        {k: self.attrs[k] for k in ("negative_means", "redistributed") if k in self.attrs})
         for n in result.frames:
             result.frames[n] = list(self.frames[n]) if disc.mesh.comm.rank == 0 else []
+        if result.spacetime is not None:
+            result.spacetime.restore(self.spacetime, self.spacetime_attrs, self.t)

@@ -54,9 +54,13 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", help="output folder (default results/<sweep name>)")
     sw.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     sw.add_argument("--quiet", action="store_true")
-    v = sub.add_parser("view", help="render the fields of a run folder with pyvista")
+    v = sub.add_parser("view", help="draw a run folder: R(x, t) from spacetime.h5, R(x) and h̃(x) at the "
+                                    "output times; optionally an animation")
     v.add_argument("folder")
     v.add_argument("--png", help="image file (default FOLDER/view.png)")
+    v.add_argument("--animate", metavar="FILE", help="also write an animation of R(x, t) and h̃(x, t) over the "
+                                                     "space–time rows: FILE.gif, or FILE.mp4 (needs ffmpeg)")
+    v.add_argument("--fps", type=float, default=20.0, help="frames per second of --animate (default 20)")
     v.add_argument("--window", action="store_true", help="also open a window (needs a display)")
     return p
 
@@ -253,6 +257,7 @@ def _sweep(args) -> int:
 def _view(args) -> int:
     from .view import render
 
-    png = render(Path(args.folder), Path(args.png) if args.png else None, window=args.window)
-    print(f"wrote {png}")
+    view = render(Path(args.folder), Path(args.png) if args.png else None, window=args.window,
+                  animate=Path(args.animate) if args.animate else None, fps=args.fps)
+    print(f"wrote {view.png}" + (f" and {view.animation}" if view.animation else ""))
     return 0

@@ -1,6 +1,6 @@
 """What a user can meet: bad input or a failed solve (one line, exit 2), or an interrupted run.
 
-This module imports nothing heavy, so `fem view` never loads DOLFINx next to VTK.
+This module imports nothing heavy, so `fem view` never loads DOLFINx.
 """
 
 

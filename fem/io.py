@@ -7,6 +7,9 @@ a discontinuous output mesh: each cell of degree p becomes p sub-cells with
 their own vertices, so jumps between cells survive and the written values are
 the finite-element nodal values exactly.  The same file results on any number
 of ranks.
+
+DOLFINx (fem.compat) is imported only where it is used, so `fem view` can use `pyplot`
+without loading it.
 """
 from __future__ import annotations
 
@@ -18,8 +21,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
-from . import compat
 
 
 def on_rank0(comm, what: str, fn, *args) -> None:
@@ -42,6 +43,8 @@ class CanonicalLayout:
     """How to turn one field of a distributed state into sorted cells on rank 0."""
 
     def __init__(self, disc, field_index: int):
+        from . import compat
+
         V, to_W = disc.sub[field_index]
         cd = compat.cell_dofs(V, disc.ncells)
         xd = compat.dof_x(V)[cd]
@@ -102,6 +105,8 @@ class FieldWriter:
         on_rank0(self.comm, str(path), self._open, path)
 
     def _open(self, path: Path) -> None:
+        from . import compat
+
         x, cells = next(iter(self.layouts.values())).output_mesh()
         self.xdmf = compat.SerialXDMF(str(path), x, cells)
 

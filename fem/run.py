@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from . import analytic, checkpoint, compat, diagnostics, io, meshing
+from . import analytic, checkpoint, compat, diagnostics, io, meshing, spacetime
 from .discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
 from .scene import Scene
 from .errors import RunInterrupted, SceneError, SolverError
@@ -36,6 +36,7 @@ class RunResult:
     outflow_t: np.ndarray | None = None
     outflow_Q0: np.ndarray | None = None
     R_integral: np.ndarray | None = None             # ∫R dx after every step (with outflow_t)
+    spacetime: spacetime.Recorder | None = None      # the rows of spacetime.h5 (with `out`)
 
 
 class Progress:
@@ -112,8 +113,8 @@ def _stop_on_signals(flag: StopFlag):
 
 def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
         progress: bool = False, comm=MPI.COMM_WORLD, restart: str | Path | None = None) -> RunResult:
-    """Run a scene; with `out`, write fields.xdmf, outflow.csv, summary.json, report.png and a
-    checkpoint there.  With `restart`, continue from that folder's checkpoint."""
+    """Run a scene; with `out`, write fields.xdmf, spacetime.h5, outflow.csv, summary.json,
+    report.png and a checkpoint there.  With `restart`, continue from that folder's checkpoint."""
     t_start = time.perf_counter()
     timer: dict = {}
     cell = scene.open_cell()
@@ -142,6 +143,10 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
             writer = io.FieldWriter(folder.path / "fields.xdmf", layouts)
         integral0 = sum(disc.integrals(stepper.state()))
         result = RunResult(scene, {}, times, frames={n: [] for n in layouts})
+        if folder is not None and scene.output.spacetime_rows:
+            result.spacetime = spacetime.Recorder(layouts, scene.output.spacetime_rows, times[-1],
+                                                  lambda: _loaded_state(stepper))
+            stepper.progress = _each_step(result.spacetime.after_step, bar)
         done = 0
         if ckpt is not None:
             ckpt.restore(stepper, layouts, result)
@@ -149,6 +154,8 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
             if writer is not None:
                 for k in range(done):
                     writer.write({n: f[k] if comm.rank == 0 else None for n, f in result.frames.items()}, times[k])
+        if result.spacetime is not None:
+            result.spacetime.after_step(float(stepper.ts.getTime()))   # the row at t = 0 (a restart: none)
         solve, stop = 0.0, None
         solve_at, steps_at = [], []              # per output time of this process (not restored)
         try:
@@ -223,7 +230,28 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
         raise
 
 
+def _loaded_state(stepper: TimeStepper) -> np.ndarray:
+    """The stepper's state in the dolfinx function, ghosts included, for a gather (collective)."""
+    stepper.state()
+    return stepper.disc.u.x.array
+
+
+def _each_step(*callbacks):
+    """One post-step callback of t that calls each of callbacks in turn."""
+    def call(t: float) -> None:
+        for cb in callbacks:
+            cb(t)
+    return call
+
+
 def _write_outputs(path: Path, result: RunResult, rec, cell) -> None:
+    rows = result.spacetime.arrays() if result.spacetime is not None else None
+    if rows is not None:
+        sc = result.scene
+        spacetime.write(path / spacetime.NAME, rows, {
+            "scene": sc.name, "scheme": f"{sc.scheme.label} {sc.scheme.ts}", "cells": result.summary["cells"],
+            "rows_requested": sc.output.spacetime_rows, "t_final": result.spacetime.t_final,
+            "complete": result.summary["complete"], "d": sc.model.d, "gamma": sc.model.gamma})
     io.write_outflow_csv(path / "outflow.csv", rec.t, rec.Q0)
     io.write_json(path / "summary.json", result.summary)
     if result.times:

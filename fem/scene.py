@@ -34,6 +34,8 @@ A scene has five sections; every key is optional and takes the default shown::
     times = ["t1", "t2"]    # numbers, or expressions of t1, t_exit, t2, t_end (of the saturated
                             # exchange with the same velocity law and v_uh)
     fields = true           # write fields.xdmf
+    spacetime_rows = 400    # rows of spacetime.h5 (R and h̃ resolved in time, for `fem view`);
+                            # 0: no record, else 2 ≤ rows ≤ 100000
 
 Unknown keys, wrong types and non-physical values raise `SceneError` with one
 line saying what is wrong.
@@ -80,6 +82,7 @@ class Scheme:
 
 
 MAX_CELLS = 10_000_000
+MAX_SPACETIME_ROWS = 100_000
 IMPLICIT_TS = ("cn", "beuler", "theta", "bdf", "arkimex", "rosw", "alpha", "glle")
 
 
@@ -118,6 +121,7 @@ class MeshSpec:
 class OutputSpec:
     times: tuple = ("t1", "t2")
     fields: bool = True
+    spacetime_rows: int = 400
 
 
 @dataclass(frozen=True)
@@ -254,6 +258,9 @@ def validate(scene: Scene) -> None:
                          f"{s.ts} with DG-P{s.degree}; lower it or use an implicit ts")
     if not o.times:
         raise SceneError("output.times is empty")
+    if o.spacetime_rows != 0 and not 2 <= o.spacetime_rows <= MAX_SPACETIME_ROWS:
+        raise SceneError(f"output.spacetime_rows must be 0 (no spacetime.h5) or lie in [2, {MAX_SPACETIME_ROWS}], "
+                         f"got {o.spacetime_rows}")
     try:
         scene.output_times()
     except SceneError:

@@ -1,4 +1,4 @@
-"""fem: thick granular surface flows (Aradian, Raphaël, de Gennes) with DOLFINx 0.5.2.
+"""fem: thick granular surface flows (Aradian, Raphaël, de Gennes) with DOLFINx 0.5.2 (Debian 12) or 0.9.0 (Debian 13).
 
 Scripts use `fem.run(scene)` with a scene from `fem.load_scene(path)`.
 """

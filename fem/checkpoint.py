@@ -74,6 +74,20 @@ def _write(path, scene, stepper, fields, outflow, extra, result, t, complete_fra
     os.replace(tmp, path)
 
 
+def _check_spacetime(rows: dict) -> None:
+    """The space–time rows of a checkpoint are complete and consistent (else KeyError), so that
+    every rank takes the same path when it restores them."""
+    for key in ("t", "x_edges", "R", "h_tilde"):
+        if key not in rows:
+            raise KeyError(f"spacetime/{key}")
+    t, edges = rows["t"], rows["x_edges"]
+    if t.ndim != 1 or edges.ndim != 1 or len(edges) < 2:
+        raise KeyError("spacetime/t or spacetime/x_edges has the wrong shape")
+    for key in ("R", "h_tilde"):
+        if rows[key].shape != (len(t), len(edges) - 1):
+            raise KeyError(f"spacetime/{key} has shape {rows[key].shape}, not {(len(t), len(edges) - 1)}")
+
+
 class Checkpoint:
     """A checkpoint read back on every rank."""
 
@@ -96,6 +110,7 @@ class Checkpoint:
                 if "spacetime" in h5:
                     self.spacetime = {k: np.asarray(h5[f"spacetime/{k}"]) for k in h5["spacetime"]}
                     self.spacetime_attrs = dict(h5["spacetime"].attrs)
+                    _check_spacetime(self.spacetime)
             for key in ("scene", "t", "step", "dt_cfl", "outflow"):
                 if key not in self.attrs:
                     raise KeyError(key)

@@ -29,6 +29,12 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 DOLFINX_VERSION = tuple(int(p) for p in dolfinx.__version__.split(".")[:2])
+SUPPORTED = ((0, 5), (0, 9))
+if DOLFINX_VERSION not in SUPPORTED:
+    from .errors import SceneError      # one `fem: error:` line from the CLI
+
+    raise SceneError(f"fem supports DOLFINx 0.5 (Debian 12) and 0.9 (Debian 13); this is DOLFINx "
+                      f"{dolfinx.__version__}")
 # basix.ufl elements, fem.functionspace, x.petsc_vec, wrapped C++ forms, 2-D dof maps (0.8 on)
 BASIX_UFL = DOLFINX_VERSION >= (0, 8)
 if BASIX_UFL:
@@ -158,7 +164,7 @@ def compile_form(ufl_form, timer: dict | None = None):
 
 def cpp_form(compiled):
     """The C++ form behind a compiled form (0.5: the form itself; 0.9: its _cpp_object)."""
-    return getattr(compiled, "_cpp_object", compiled) if BASIX_UFL else compiled
+    return compiled._cpp_object if BASIX_UFL else compiled
 
 
 def create_vector(compiled):
@@ -230,7 +236,7 @@ class LinearFormAssembler:
 
 
 def _same_function(cpp_coefficient, u) -> bool:
-    return cpp_coefficient is u._cpp_object or cpp_coefficient == u._cpp_object
+    return cpp_coefficient is u._cpp_object
 
 
 def assemble_matrix_into(A: PETSc.Mat, compiled, bcs=()) -> None:

@@ -35,7 +35,7 @@ A scene has five sections; every key is optional and takes the default shown::
                             # exchange with the same velocity law and v_uh)
     fields = true           # write fields.xdmf
     spacetime_rows = 400    # rows of spacetime.h5 (R and h̃ resolved in time, for `fem view`);
-                            # 0: no record, else 2 ≤ rows ≤ 100000
+                            # 0: no record, else 2 ≤ rows ≤ 10000
 
 Unknown keys, wrong types and non-physical values raise `SceneError` with one
 line saying what is wrong.
@@ -82,7 +82,7 @@ class Scheme:
 
 
 MAX_CELLS = 10_000_000
-MAX_SPACETIME_ROWS = 100_000
+MAX_SPACETIME_ROWS = 10_000      # 10⁴ rows × 2000 columns × 2 fields in float32: 160 MB
 IMPLICIT_TS = ("cn", "beuler", "theta", "bdf", "arkimex", "rosw", "alpha", "glle")
 
 

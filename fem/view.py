@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import subprocess
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,9 +75,9 @@ def render(folder: Path, png: Path | None = None, window: bool = False, animate:
 
         with matplotlib.rc_context({"savefig.bbox": "standard"}):   # pixel_box relies on the full canvas
             fig.savefig(png, dpi=DPI)
-    except OSError as exc:
+    except (OSError, ValueError) as exc:        # ValueError: a file type matplotlib cannot write
         plt.close(fig)
-        raise SceneError(f"cannot write {png}: {exc.strerror or exc}") from None
+        raise SceneError(f"cannot write {png}: {getattr(exc, 'strerror', None) or exc}") from None
     if window:
         _show(plt, png)
     plt.close(fig)
@@ -102,7 +103,7 @@ def _load(folder: Path) -> tuple[spacetime.SpaceTime | None, dict | None]:
         record = spacetime.read(folder)
     except FileNotFoundError:
         pass
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, TypeError, IndexError) as exc:
         raise SceneError(f"cannot read {folder / spacetime.NAME}: {exc}") from None
     try:
         frames = read_fields(folder)
@@ -264,8 +265,8 @@ def write_animation(record: spacetime.SpaceTime, path: Path, fps: float = 20.0) 
                 steps["h_tilde"].set_data(record.h_tilde[k])
                 title.set_text(f"t = {record.t[k]:.5g} [1/Γ]   (row {k + 1} of {len(record.t)})")
                 writer.grab_frame()
-    except OSError as exc:
-        raise SceneError(f"cannot write {path}: {exc.strerror or exc}") from None
+    except (OSError, subprocess.CalledProcessError) as exc:     # the latter: ffmpeg failed
+        raise SceneError(f"cannot write {path}: {getattr(exc, 'strerror', None) or exc}") from None
     finally:
         plt.close(fig)
     return path

@@ -1,4 +1,5 @@
-"""`mpirun -n 2 fem run` gives the same fields as a serial run, to 1e-10 relative."""
+"""`mpirun -n 2 fem run` gives the same fields as a serial run: bitwise for explicit DG, to 1e-10
+relative for the implicit schemes (MUMPS in parallel, PETSc's LU in serial)."""
 import shutil
 
 import numpy as np
@@ -35,8 +36,12 @@ def test_serial_equals_two_ranks(case, tmp_path):
     a, b = read_fields(tmp_path / "serial"), read_fields(tmp_path / "parallel")
     assert np.array_equal(a["x"], b["x"])
     assert a["times"] == b["times"]
+    bitwise = "explicit" in case or "interpolated" in case        # explicit DG, SSP-RK3
     for name in ("R", "h_tilde"):
         scale = max(np.max(np.abs(u)) for u in a[name])   # the field's size over the run
         for u, v in zip(a[name], b[name]):
-            assert np.max(np.abs(u - v)) <= 1e-10 * scale, (name, np.max(np.abs(u - v)), scale)
+            if bitwise:
+                assert np.array_equal(u, v), (name, np.max(np.abs(u - v)))
+            else:
+                assert np.max(np.abs(u - v)) <= 1e-10 * scale, (name, np.max(np.abs(u - v)), scale)
     assert abs(s1["measured"]["mass_balance"] - s2["measured"]["mass_balance"]) <= 1e-10

@@ -161,7 +161,7 @@ def test_a_failed_run_keeps_its_rows(tmp_path):
     assert rec.t[0] == 0.0 and bool(rec.attrs["complete"]) is False
 
 
-@pytest.mark.parametrize("value", ["1", "-1", "100001", "2.5", "true", '"many"'])
+@pytest.mark.parametrize("value", ["1", "-1", "10001", "2.5", "true", '"many"'])
 def test_bad_spacetime_rows(value, tmp_path):
     proc = run_cli("run", OPEN_CELL, "--quiet", "--set", f"output.spacetime_rows={value}", "--out", tmp_path / "o")
     assert one_error_line(proc) and "output.spacetime_rows" in proc.stderr, proc.stderr
@@ -290,6 +290,36 @@ def test_bad_folders_and_options(serial_run, tmp_path):
     assert one_error_line(proc) and "--fps" in proc.stderr
     proc = run_cli("view", serial_run, "--png", tmp_path / "nowhere" / "v.png")
     assert one_error_line(proc) and "cannot write" in proc.stderr
+    proc = run_cli("view", serial_run, "--png", tmp_path / "v.xyz")        # a type matplotlib cannot write
+    assert one_error_line(proc) and "cannot write" in proc.stderr
+
+
+def test_malformed_spacetime_file_is_one_error_line(tmp_path):
+    import h5py
+
+    (tmp_path / "bad").mkdir()
+    with h5py.File(tmp_path / "bad" / spacetime.NAME, "w") as h5:     # 0-d arrays where 1-d belong
+        for k in ("t", "x_edges", "R", "h_tilde"):
+            h5[k] = 1.0
+    proc = run_cli("view", tmp_path / "bad")
+    assert one_error_line(proc) and "spacetime.h5" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("ranks", [None, 2])
+def test_a_checkpoint_with_broken_spacetime_rows_is_refused(ranks, tmp_path):
+    """Rows missing or of the wrong shape: one error line on every rank count, no hang."""
+    import h5py
+
+    half = [*SCENE, "--set", 'output.times=["0.5*t1", "t1"]']
+    assert run_cli("run", OPEN_CELL, *half, "--out", tmp_path / "half").returncode == 0
+    with h5py.File(tmp_path / "half" / "checkpoint.h5", "a") as h5:
+        del h5["spacetime/x_edges"]
+    proc = run_cli("run", OPEN_CELL, *SCENE, "--set", 'output.times=["0.5*t1", "t1", "t2"]',
+                   "--out", tmp_path / "rest", "--restart", tmp_path / "half", ranks=ranks, timeout=300)
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("fem: error:")]
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr, proc.stderr   # mpirun adds its own lines
+    assert len(errors) == 1 and "checkpoint" in errors[0] and "spacetime/x_edges" in errors[0], proc.stderr
+    assert not (tmp_path / "rest").exists()
 
 
 def test_mp4_needs_ffmpeg(serial_run, tmp_path):
@@ -300,3 +330,19 @@ def test_mp4_needs_ffmpeg(serial_run, tmp_path):
         assert proc.returncode == 0 and (tmp_path / "a.mp4").stat().st_size > 0
     else:
         assert one_error_line(proc) and "ffmpeg" in proc.stderr
+
+
+def test_recording_does_not_change_the_run(tmp_path):
+    """Sampling the state for spacetime.h5 leaves the fields, the steps and the outflow bitwise as they are."""
+    from fem.fields import read_fields
+
+    base = ["--quiet", "--set", "mesh.cells=200", "--set", 'output.times=["0.5*t1", "t1", "t_exit"]']
+    for rows in (0, 400):
+        assert run_cli("run", OPEN_CELL, *base, "--set", f"output.spacetime_rows={rows}",
+                       "--out", tmp_path / str(rows)).returncode == 0
+    a, b = read_fields(tmp_path / "0"), read_fields(tmp_path / "400")
+    for name in ("R", "h_tilde"):
+        assert all(np.array_equal(u, v) for u, v in zip(a[name], b[name]))
+    assert summary(tmp_path / "0")["steps"] == summary(tmp_path / "400")["steps"]
+    assert (tmp_path / "0" / "outflow.csv").read_bytes() == (tmp_path / "400" / "outflow.csv").read_bytes()
+    assert not (tmp_path / "0" / spacetime.NAME).exists() and (tmp_path / "400" / spacetime.NAME).exists()

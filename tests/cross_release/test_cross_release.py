@@ -27,8 +27,8 @@ WORK = REPO / "results" / "cross_release"       # git-ignored; the root sees it 
 SMALL = ["--quiet", "--set", "mesh.cells=200"]
 HALF, FULL = 'output.times=["0.5*t1", "t1"]', 'output.times=["0.5*t1", "t1", "t_exit", "t2"]'
 SCHEMES = {"dg-p1-ssp": [], "supg-p1-cn": ["--set", 'scheme.family="supg"', "--set", 'scheme.ts="cn"']}
-# relative to each field's largest value over the frames; measured: below 1e-13 (see README)
-CROSS_RTOL = 1e-12
+# relative to each field's largest value over the frames; measured: at most 1.5e-14 (see README)
+CROSS_RTOL = 1e-13
 
 
 def in_root(*args) -> subprocess.CompletedProcess:
@@ -92,6 +92,7 @@ def test_same_fields_on_both_releases(scheme, work):
     sys.stderr.write(f"{scheme}: largest relative field difference between releases {diff}\n")
     assert sa["steps"] == sb["steps"]
     assert max(diff.values()) <= CROSS_RTOL, diff
+    assert sb["measured"]["mass_balance"] == pytest.approx(sa["measured"]["mass_balance"], rel=1e-9, abs=1e-15)
 
 
 @pytest.mark.parametrize("direction", ["here-to-there", "there-to-here"])
@@ -114,4 +115,4 @@ def test_checkpoint_travels(scheme, direction, work):
         assert max(diff.values()) <= CROSS_RTOL, (reference, diff)
     s_cont, s_ref = summary(d / "continued"), summary(d / "full-second")
     assert s_cont["steps"] == s_ref["steps"]
-    assert s_cont["measured"]["mass_balance"] == pytest.approx(s_ref["measured"]["mass_balance"], abs=1e-12)
+    assert s_cont["measured"]["mass_balance"] == pytest.approx(s_ref["measured"]["mass_balance"], rel=1e-9, abs=1e-15)

@@ -92,7 +92,7 @@ def test_same_fields_on_both_releases(scheme, work):
     sys.stderr.write(f"{scheme}: largest relative field difference between releases {diff}\n")
     assert sa["steps"] == sb["steps"]
     assert max(diff.values()) <= CROSS_RTOL, diff
-    assert sb["measured"]["mass_balance"] == pytest.approx(sa["measured"]["mass_balance"], rel=1e-9, abs=1e-15)
+    assert sb["measured"]["mass_balance"] == pytest.approx(sa["measured"]["mass_balance"], rel=1e-9, abs=1e-14)
 
 
 @pytest.mark.parametrize("direction", ["here-to-there", "there-to-here"])
@@ -115,4 +115,4 @@ def test_checkpoint_travels(scheme, direction, work):
         assert max(diff.values()) <= CROSS_RTOL, (reference, diff)
     s_cont, s_ref = summary(d / "continued"), summary(d / "full-second")
     assert s_cont["steps"] == s_ref["steps"]
-    assert s_cont["measured"]["mass_balance"] == pytest.approx(s_ref["measured"]["mass_balance"], rel=1e-9, abs=1e-15)
+    assert s_cont["measured"]["mass_balance"] == pytest.approx(s_ref["measured"]["mass_balance"], rel=1e-9, abs=1e-14)

@@ -27,6 +27,7 @@ from .errors import SceneError
 
 NAME = "checkpoint.h5"
 RECORD_LISTS = ("t", "Q0", "dt", "R_integral")
+DEVICE_COUNTERS = ("negative_means", "redistributed", "dead_zone_moved", "dead_zone_to_outflow")
 RECORD_SCALARS = ("R_max", "t_R_max", "x_R_max", "R_min", "cfl_max", "limited_cells")
 
 
@@ -42,7 +43,7 @@ def save(path: Path, scene, stepper, layouts, result, t: float, complete_frames:
     stepper.state()
     fields = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
     outflow = stepper.outflow_integral()
-    extra = stepper.limiter_counters()
+    extra = stepper.device_counters()
     from .io import on_rank0
 
     on_rank0(disc.mesh.comm, str(path), _write, Path(path), scene, stepper, fields, outflow, extra, result,
@@ -138,7 +139,7 @@ class Checkpoint:
             lay.scatter(self.state[n], disc.u.x.array)
         stepper.resume(self.t, int(self.attrs["step"]), float(self.attrs["dt_cfl"]), float(self.attrs["outflow"]),
                        self.record, self.record_scalars,
-                       {k: self.attrs[k] for k in ("negative_means", "redistributed") if k in self.attrs})
+                       {k: self.attrs[k] for k in DEVICE_COUNTERS if k in self.attrs})
         for n in result.frames:
             result.frames[n] = list(self.frames[n]) if disc.mesh.comm.rank == 0 else []
         if result.spacetime is not None:

@@ -183,7 +183,8 @@ def format_table(s: dict) -> str:
     a, m = s.get("analytic"), s["measured"]
     lines = [f"{s['scene']}: {s['scheme'].upper()}-P{s['degree']}, ts {s['ts']}, CFL {s['cfl']}, "
              f"{s['cells']} cells, {s['steps']} steps, {s['ranks']} rank(s)",
-             f"model: velocity {s['model']['velocity']}, exchange {s['model']['exchange']}, R0 = {s['model']['R0']}",
+             f"model: velocity {s['model']['velocity']}, exchange {s['model']['exchange']}, R0 = {s['model']['R0']}, "
+             f"R_in = {s['model'].get('R_in', 0.0)}",
              f"{'quantity':<24}{'exact':>14}{'FE':>14}{'rel. diff':>12}"]
     if a:
         for name, fe, ref in (("R_max", m["R_max"], a["R_max"]), ("t_Qmax ~ t_exit", m["t_Qmax"], a["t_exit"])):
@@ -199,6 +200,14 @@ def format_table(s: dict) -> str:
             lines.append(f"{e['t']:>10.4f} {e['stage']:>6} {e['rel_l1_R']:>12.3e} {e['rel_l1_h_tilde']:>12.3e}")
     else:
         lines.append("no exact solution for this model: no error table (see the model-comparison report)")
+    res = s.get("resolution")
+    if res:
+        diff = res.get("companion_difference") or {}
+        edge = res.get("edge") or []
+        lines.append(f"resolution: {res['verdict']}"
+                     + (f", every-other-vertex run differs by {max(diff.values()):.2%}" if diff else "")
+                     + (f", edge offset ≤ {max(r['offset'] for r in edge):.3g}" if edge else "")
+                     + (f"; about {res['cells_needed']} cells needed" if res["verdict"] != "resolved" else ""))
     w = s["wall_s"]
     lines.append(f"wall time: JIT {w['jit']:.2f} s, solve {w['solve']:.2f} s, total {w['total']:.2f} s")
     return "\n".join(lines)

@@ -261,12 +261,13 @@ def apply_bc_values(f, bcs) -> None:
     _fem_petsc.set_bc(petsc_vector(f), list(bcs))
 
 
-def dirichlet_zero(W, i: int, marker):
-    """Homogeneous Dirichlet condition on field i of the mixed space W where marker(x)."""
+def dirichlet_constant(W, i: int, marker, value: float = 0.0):
+    """Dirichlet condition field_i = value on field i of the mixed space W where marker(x)."""
     V, _ = W.sub(i).collapse()
     dofs = _fem.locate_dofs_geometrical((W.sub(i), V), marker)
-    zero = _fem.Function(V)
-    return _fem.dirichletbc(zero, dofs, W.sub(i))
+    g = _fem.Function(V)
+    g.x.array[:] = value
+    return _fem.dirichletbc(g, dofs, W.sub(i))
 
 
 def owned_size(V) -> int:

@@ -60,9 +60,9 @@ class Measure:
 
     def __init__(self, scene: Scene):
         self.cell = scene.open_cell()
-        if scene.cell.R0 != 0 or not self.cell.model.saturated:
+        if not scene.cell.uniform_zero_seed or not self.cell.model.saturated:
             raise SceneError(f"scene {scene.name!r} has no exact or reference solution (the interpolated "
-                             "exchange and R0 > 0 have none); fem convergence needs one")
+                             "exchange, a seed layer R0 or an inflow R_in have none); fem convergence needs one")
         self.events = analytic.events(self.cell)
         self.reference = analytic.reference(self.cell)
 

@@ -24,8 +24,9 @@ FIELD_NAMES = {H_TILDE: "h_tilde", R_FIELD: "R"}
 class Discretisation:
     """The mixed FE space of (h̃, R) and the forms of one scheme."""
 
-    def __init__(self, cell: OpenCell, mesh, scheme: Scheme, timer: dict):
+    def __init__(self, cell: OpenCell, mesh, scheme: Scheme, timer: dict, R_in: float = 0.0):
         self.cell, self.mesh, self.scheme, self.timer = cell, mesh, scheme, timer
+        self.R_in = float(R_in)             # the inflow layer R(L, t)
         family = "DG" if scheme.family == "dg" else "CG"
         self.W = compat.mixed_space(mesh, family, scheme.degree, timer=timer)
         self.u = compat.function(self.W, "u")
@@ -42,8 +43,8 @@ class Discretisation:
         self.bcs = []
         if scheme.family == "supg":
             L, tol = cell.L, 1e-6 * self.h_min   # only the boundary node, on any graded mesh
-            self.bcs = [compat.dirichlet_zero(self.W, H_TILDE, lambda x: np.abs(x[0]) < tol),
-                        compat.dirichlet_zero(self.W, R_FIELD, lambda x: np.abs(x[0] - L) < tol)]
+            self.bcs = [compat.dirichlet_constant(self.W, H_TILDE, lambda x: np.abs(x[0]) < tol),
+                        compat.dirichlet_constant(self.W, R_FIELD, lambda x: np.abs(x[0] - L) < tol, self.R_in)]
         w = ufl.TestFunction(self.W)
         # ∫φ_j dx of every owned dof: exact integrals and cell means of both fields
         self.weights = self._vector_array((ufl.split(w)[H_TILDE] + ufl.split(w)[R_FIELD]) * ufl.dx)
@@ -73,13 +74,14 @@ class Discretisation:
     def _build_forms(self, w) -> None:
         model, s = self.cell.model, self.scheme
         if s.family == "dg" and s.explicit:
-            self.rhs_form = compat.compile_form(-forms.dg_residual(model, self.u, None, w, self.mesh), self.timer)
+            self.rhs_form = compat.compile_form(-forms.dg_residual(model, self.u, None, w, self.mesh, self.R_in),
+                                                self.timer)
             trial = ufl.TrialFunction(self.W)
             self.mass_form = compat.compile_form(forms.mass_form(trial, w), self.timer)
             return
         self.u_dot = compat.function(self.W, "u_dot")
         if s.family == "dg":
-            F = forms.dg_residual(model, self.u, self.u_dot, w, self.mesh)
+            F = forms.dg_residual(model, self.u, self.u_dot, w, self.mesh, self.R_in)
         else:
             F = forms.supg_residual(model, self.u, self.u_dot, w, self.mesh, self.dt, s.degree)
         self.residual_form = compat.compile_form(F, self.timer)
@@ -92,16 +94,18 @@ class Discretisation:
         return b.getArray(readonly=True)[: self.n_owned].copy()
 
     # -- state --------------------------------------------------------------------
-    def set_initial(self, R0: float = 0.0) -> None:
-        """h̃(x, 0) = ηx and R(x, 0) = R0, field by field through the collapsed sub-spaces."""
+    def set_initial(self, R0=0.0) -> None:
+        """h̃(x, 0) = ηx and R(x, 0) = R0 (a number, or a function of an array of x), field by
+        field through the collapsed sub-spaces (nodal interpolation)."""
+        R0_of = R0 if callable(R0) else (lambda x, c=float(R0): np.full(np.shape(x), c))
         initial = {H_TILDE: lambda x: self.cell.model.h_tilde_initial(x[0]),
-                   R_FIELD: lambda x: np.full(x.shape[1], R0)}
+                   R_FIELD: lambda x: R0_of(x[0])}
         for i, expr in initial.items():
             V, dofs = self.sub[i]
             f = compat.function(V)
             compat.interpolate(f, expr)
             self.u.x.array[dofs] = f.x.array
-        if self.bcs:                     # strong inflow values (R0 > 0 meets R(L) = 0)
+        if self.bcs:                     # strong inflow values (R0 meets R(L) = R_in)
             compat.apply_bc_values(self.u, self.bcs)
         compat.scatter_forward(self.u)
 
@@ -117,6 +121,13 @@ class Discretisation:
         # the same choice on every rank: the collective calls of the stepper depend on it
         ok = self.mesh.comm.allreduce(ok, op=MPI.LAND)
         return (block, k, k) if ok else None
+
+    def R_cell_dofs(self) -> np.ndarray:
+        """(owned cells, k) the W dofs of R in each owned cell, sorted by x (DG)."""
+        VR, mR = self.sub[R_FIELD]
+        cd = compat.cell_dofs(VR, self.ncells)
+        order = np.argsort(compat.dof_x(VR)[cd], axis=1)
+        return mR[np.take_along_axis(cd, order, axis=1)]
 
     def R_values(self, owned_array: np.ndarray) -> np.ndarray:
         """The owned R values, in the order of R_dofs (a view, without copy, where possible)."""

@@ -16,7 +16,7 @@ characteristic moves downhill and the upwind state is the one on the right,
 
     A_R(R; w) = ∫ Q(R) ∂ₓw dx − Σ_facets Q(R_up) n⁺ (w⁺ − w⁻) − ∫_{x=0,L} Q(R_b) n w ds,
 
-with R_b = 0 at the inflow x = L (weak) and the interior trace at x = 0.
+with R_b = R_in at the inflow x = L (weak; 0 unless the scene sets cell.R_in) and the interior trace at x = 0.
 The exchange term of the R equation is *minus the h̃ operator tested with w_R*:
 the rolling phase gains exactly what the static phase loses, so
 ∫(h̃ + R) dx changes only by the outflow −Q(R(0)) (discrete mass balance).
@@ -26,7 +26,7 @@ r_h = ∂ₜh̃ + E ∂ₓh̃ and r_R = ∂ₜR − v(R) ∂ₓR − E ∂ₓh̃
 w + τ a ∂ₓw, where a is the advection velocity (E for h̃, −v(R) for R) and
 τ = [(2/Δt)² + (2|a|/h_p)²]^{-1/2}, h_p = h/p (Shakib–Tezduyar).  τ is a UFL
 function of R, so the Newton Jacobian (ufl.derivative) differentiates it too.
-Inflow values h̃(0) = 0 and R(L) = 0 are strong Dirichlet conditions.
+Inflow values h̃(0) = 0 and R(L) = R_in are strong Dirichlet conditions.
 """
 from __future__ import annotations
 
@@ -74,14 +74,14 @@ def dg_downhill_conservative(R, w, flux, inflow_value, n):
     return vol - interior - boundary
 
 
-def dg_residual(model, u, u_dot, w, mesh):
+def dg_residual(model, u, u_dot, w, mesh, R_in=0.0):
     """Mass part and spatial part of the DG system M u̇ + A(u) = 0."""
     h, R = ufl.split(u)
     wh, wR = ufl.split(w)
     n = ufl.FacetNormal(mesh)
     E = model.exchange_rate(R)
     a = (dg_advection_upwind(h, wh - wR, E, 0.0, n)
-         + dg_downhill_conservative(R, wR, model.flux, 0.0, n))
+         + dg_downhill_conservative(R, wR, model.flux, R_in, n))
     if u_dot is None:
         return a
     hd, Rd = ufl.split(u_dot)

@@ -7,13 +7,13 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
 
-from . import analytic, checkpoint, compat, diagnostics, io, meshing, spacetime
+from . import analytic, checkpoint, compat, dead_zone, diagnostics, io, meshing, resolution, spacetime
 from .discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
 from .scene import Scene
 from .errors import RunInterrupted, SceneError, SolverError
@@ -126,16 +126,23 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
         return _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times)
 
 
-def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times):
+def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times,
+         companion=False):
     folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
     writer = None
     try:
         log.info("%s: %s, ts %s, CFL %g, to t = %g (%d output times)%s", scene.name, scene.scheme.label,
                  scene.scheme.ts, scene.scheme.cfl, times[-1], len(times),
                  f", restarting at t = {ckpt.t:.6g}" if ckpt else "")
-        mesh = compat.interval_mesh(comm, _vertices_on_rank0(scene, comm))
-        disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer)
-        disc.set_initial(scene.cell.R0)
+        vertices = _vertices_on_rank0(scene, comm)
+        if companion and vertices is not None:
+            vertices = resolution.coarsen(vertices)
+        mesh = compat.interval_mesh(comm, vertices)
+        disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer, R_in=scene.cell.R_in)
+        disc.set_initial(scene.cell.R0_function())
+        checks = _checks_resolution(scene) and not companion
+        edge = (dead_zone.initial_edge(disc, disc.u.x.array[: disc.n_owned])
+                if checks and dead_zone.applies(cell.model, scene.cell.R_in) else None)
         bar = Progress(times[-1], comm, progress)
         stepper = TimeStepper(disc, progress=bar, stop_flag=flag)
         layouts = {FIELD_NAMES[i]: io.CanonicalLayout(disc, i) for i in (H_TILDE, R_FIELD)}
@@ -182,11 +189,23 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
         except SolverError as exc:      # keep what was written; the last checkpoint stays good
             stop = exc
         bar.done()
+        coarse = None
+        if checks and stop is None:
+            log.info("resolution check: the same run on every other vertex")
+            quiet = replace(scene, output=replace(scene.output, fields=False, spacetime_rows=0))
+            try:
+                coarse = _run(quiet, None, False, False, comm, None, None, flag, time.perf_counter(), {}, cell,
+                              events, times, companion=True)
+            except SolverError as exc:
+                coarse = str(exc)
+            except RunInterrupted as exc:          # the finished run is kept and written
+                coarse = f"interrupted by signal {exc.signum}"
         outflow_total = stepper.outflow_integral()
         if isinstance(stop, SolverError):        # the state is not usable: no balance to report
             mass_err = float("nan")
         else:
-            mass_err = (sum(disc.integrals(stepper.state())) + outflow_total - integral0) / integral0
+            inflow_total = float(cell.model.flux(scene.cell.R_in)) * (float(stepper.ts.getTime()))
+            mass_err = (sum(disc.integrals(stepper.state())) + outflow_total - inflow_total - integral0) / integral0
         if writer is not None:
             writer.close()
             writer = None
@@ -206,6 +225,8 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
             summary["failure"] = str(stop) if isinstance(stop, SolverError) else None
             summary["t_reached"] = float(stepper.ts.getTime())
             summary["restarted_from"] = str(restart) if restart is not None else None
+            if checks and stop is None:
+                summary["resolution"] = _assess(result, edge, coarse, scene, summary["measured"]["R_max"])
             _warn_positivity(summary)
         result.summary = comm.bcast(summary, root=0)
         if folder is not None:
@@ -228,6 +249,28 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
         if folder is not None and not folder.committed:
             folder.discard()
         raise
+
+
+def _checks_resolution(scene) -> bool:
+    """Interpolated runs check their own resolution (the saturated ones have the analytic stages)."""
+    return scene.output.resolution_check and scene.model.exchange == "interpolated"
+
+
+def _assess(result: RunResult, edge, coarse, scene, R_max: float) -> dict:
+    """The resolution verdict of a finished interpolated run (rank 0)."""
+    R = result.frames["R"]
+    x = result.node_x if R and R[0].shape[1] > 1 else result.vertex_x[:, 1:2]
+    rows = resolution.edge_offsets(result.times, x, R, edge, R_max) if edge is not None else None
+    if isinstance(coarse, str):
+        log.warning("resolution check: the run on every other vertex did not finish (%s); no error "
+                    "estimate", coarse)
+        diffs = None
+    else:
+        diffs = resolution.frame_differences(result, coarse) if coarse is not None else None
+    out = resolution.assess(len(result.vertex_x), scene.cell.L, rows, diffs)
+    if isinstance(coarse, str):
+        out["companion_failure"] = coarse
+    return out
 
 
 def _loaded_state(stepper: TimeStepper) -> np.ndarray:
@@ -274,8 +317,8 @@ def _warn_positivity(summary: dict) -> None:
 
 
 def reference_for(scene, cell):
-    """The exact (R, h̃) the run is checked against, or None (interpolated model, R0 > 0)."""
-    if scene.cell.R0 != 0:
+    """The exact (R, h̃) the run is checked against, or None (a seed layer or an inflow)."""
+    if not scene.cell.uniform_zero_seed:
         return None
     return analytic.reference(cell)
 
@@ -308,7 +351,8 @@ def _summary(scene, cell, events, result, rec, stepper, disc, balance, wall) -> 
     q = np.asarray(rec.Q0)
     out = {
         "scene": scene.name,
-        "model": {"velocity": scene.model.velocity, "exchange": scene.model.exchange, "R0": scene.cell.R0},
+        "model": {"velocity": scene.model.velocity, "exchange": scene.model.exchange, "R0": scene.cell.R0,
+                  "R_in": scene.cell.R_in},
         "scheme": scene.scheme.family, "degree": scene.scheme.degree, "ts": scene.scheme.ts,
         "cfl": scene.scheme.cfl, "cells": int(len(result.vertex_x)),
         "dofs": int(disc.W.dofmap.index_map.size_global * disc.W.dofmap.index_map_bs),
@@ -325,6 +369,9 @@ def _summary(scene, cell, events, result, rec, stepper, disc, balance, wall) -> 
             "negative_mean_cells": stepper.limiter.negative_means if stepper.limiter else 0,
             "redistributed_mass": stepper.limiter.redistributed if stepper.limiter else 0.0,
         },
+        "dead_zone": None if stepper.dead_zone is None else {
+            "x0": stepper.dead_zone.edge.x0, "speed": stepper.dead_zone.edge.speed,
+            "moved_mass": stepper.dead_zone.moved, "to_outflow": stepper.dead_zone.to_outflow},
         "errors": frames,
         "wall_s": wall,
     }

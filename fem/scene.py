@@ -3,7 +3,7 @@
 A scene has five sections; every key is optional and takes the default shown::
 
     [model]                 # the physics (fem.model)
-    exchange = "saturated"  # exchange law: "saturated" | "interpolated" (needs xi_prime, R0 > 0)
+    exchange = "saturated"  # exchange law: "saturated" | "interpolated" (needs xi_prime and a seed)
     velocity = "linear"     # "linear" v = Γ(R+d) | "constant" v = v0 | "power" v = Γd^(1−α)(R+d)^α
     d = 1.0                 # grain size (linear, power)
     gamma = 1.0             # shear rate Γ (linear, power)
@@ -15,7 +15,9 @@ A scene has five sections; every key is optional and takes the default shown::
 
     [cell]
     L = 1000.0              # cell length
-    R0 = 0.0                # initial rolling layer R(x, 0) (the interpolated model needs R0 > 0)
+    R0 = 0.0                # initial rolling layer R(x, 0) ≥ 0: a number, or an expression in x
+                            # (and L), e.g. "10*exp(-((x - 950)/20)**2)" or "max(0, 2 - abs(x - 900)/10)"
+    R_in = 0.0              # inflow rolling layer R(L, t) ≥ 0 (the interpolated model needs R0 or R_in)
 
     [mesh]                  # either a uniform/graded interval ...
     cells = 1000
@@ -29,6 +31,7 @@ A scene has five sections; every key is optional and takes the default shown::
     ts = "ssp"              # explicit "ssp" | "euler" (DG only), implicit "cn" | "beuler" | "theta" | "bdf" | ...
     cfl = 0.3               # Δt · max speed / smallest cell
     limiter = true          # mass-conserving positivity limiter for R
+    dead_zone = true        # interpolated exchange, R_in = 0, DG: R ≡ 0 above the exact edge x0 − v(0)t
 
     [output]
     times = ["t1", "t2"]    # numbers, or expressions of t1, t_exit, t2, t_end (of the saturated
@@ -36,6 +39,8 @@ A scene has five sections; every key is optional and takes the default shown::
     fields = true           # write fields.xdmf
     spacetime_rows = 400    # rows of spacetime.h5 (R and h̃ resolved in time, for `fem view`);
                             # 0: no record, else 2 ≤ rows ≤ 10000
+    resolution_check = true # interpolated exchange: check the exact edge, and run once more on every
+                            # other vertex to estimate the error (fem.resolution); warns if under-resolved
 
 Unknown keys, wrong types and non-physical values raise `SceneError` with one
 line saying what is wrong.
@@ -65,6 +70,7 @@ class Scheme:
     ts: str = "ssp"         # PETSc TS type: explicit "ssp"/"euler", or implicit "cn", "beuler", "theta", "bdf", ...
     cfl: float = 0.5        # Δt · max speed / h_min
     limiter: bool = True    # mass-conserving positivity device for R
+    dead_zone: bool = True  # R ≡ 0 above the exact edge where E(0) = 0 and R_in = 0 (fem.dead_zone)
 
     @property
     def explicit(self) -> bool:
@@ -106,7 +112,21 @@ MODEL_KEYS = {"linear": {"d", "gamma"}, "constant": {"v0"}, "power": {"d", "gamm
 @dataclass(frozen=True)
 class CellSpec:
     L: float = 1000.0
-    R0: float = 0.0
+    R0: float | str = 0.0
+    R_in: float = 0.0
+
+    def R0_function(self):
+        """R(x, 0) as a function of an array of x (numbers and expressions alike)."""
+        if isinstance(self.R0, str):
+            tree = _parse_field(self.R0, "cell.R0")
+            return lambda x: np.broadcast_to(np.asarray(_eval_field(tree, {"x": x, "L": self.L}), float),
+                                             np.shape(x)).copy()
+        return lambda x: np.full(np.shape(x), float(self.R0))
+
+    @property
+    def uniform_zero_seed(self) -> bool:
+        """R(x, 0) = 0 and R(L, t) = 0: the analytic stages apply to the saturated exchange."""
+        return not isinstance(self.R0, str) and self.R0 == 0.0 and self.R_in == 0.0
 
 
 @dataclass(frozen=True)
@@ -122,6 +142,7 @@ class OutputSpec:
     times: tuple = ("t1", "t2")
     fields: bool = True
     spacetime_rows: int = 400
+    resolution_check: bool = True   # interpolated exchange: check the exact edge and a coarser companion
 
 
 @dataclass(frozen=True)
@@ -169,16 +190,16 @@ class Scene:
 
 SECTIONS = {"model": ModelSpec, "cell": CellSpec, "mesh": MeshSpec, "scheme": Scheme, "output": OutputSpec}
 _TYPES = {"float": (int, float), "int": (int,), "str": (str,), "bool": (bool,), "tuple": (list, tuple),
-          "str | None": (str,)}
+          "str | None": (str,), "float | str": (int, float, str)}
 
 
 def _typed(section: str, key: str, value, annotation: str):
     expected = _TYPES[annotation]
-    if isinstance(value, bool) and annotation in ("float", "int"):
+    if isinstance(value, bool) and annotation in ("float", "int", "float | str"):
         raise SceneError(f"{section}.{key} must be a number, got {value!r}")
     if not isinstance(value, expected):
         raise SceneError(f"{section}.{key} must be of type {annotation}, got {type(value).__name__} {value!r}")
-    if annotation == "float":
+    if annotation in ("float", "float | str") and not isinstance(value, str):
         value = float(value)
         if not math.isfinite(value):
             raise SceneError(f"{section}.{key} must be finite, got {value}")
@@ -229,11 +250,12 @@ def validate(scene: Scene) -> None:
         raise SceneError(f"model.eta must lie in (0, π/2), got {m.eta}")
     if c.L <= 0:
         raise SceneError(f"cell.L must be > 0, got {c.L}")
-    if c.R0 < 0:
-        raise SceneError(f"cell.R0 must be ≥ 0, got {c.R0}")
-    if m.exchange == "interpolated" and c.R0 <= 0:
-        raise SceneError("the interpolated model needs a seed layer cell.R0 > 0 (the paper suggests ~10 d); "
-                         "with R0 = 0 nothing moves")
+    if c.R_in < 0:
+        raise SceneError(f"cell.R_in must be ≥ 0, got {c.R_in}")
+    seed = _check_seed(c)
+    if m.exchange == "interpolated" and seed == 0.0 and c.R_in == 0.0:
+        raise SceneError("the interpolated model needs a seed: cell.R0 > 0 somewhere (the paper suggests ~10 d) "
+                         "or an inflow cell.R_in > 0; with neither, nothing moves")
     if me.file is None:
         if not 1 <= me.cells <= MAX_CELLS:
             raise SceneError(f"mesh.cells must lie in [1, {MAX_CELLS}], got {me.cells}")
@@ -250,6 +272,9 @@ def validate(scene: Scene) -> None:
         raise SceneError(f"scheme.ts {s.ts!r} is unknown; use one of {sorted(EXPLICIT_TS) + list(IMPLICIT_TS)}")
     if s.family == "supg" and s.explicit:
         raise SceneError(f"SUPG needs an implicit TS (its mass matrix is not block-diagonal); got ts = {s.ts!r}")
+    if (s.dead_zone and s.family == "supg" and m.exchange == "interpolated" and c.R_in == 0.0):
+        raise SceneError("scheme.dead_zone (R ≡ 0 above the exact edge of the interpolated model) needs DG; "
+                         "use family = 'dg', or set scheme.dead_zone = false and accept the lagging edge")
     if s.cfl <= 0:
         raise SceneError(f"scheme.cfl must be > 0, got {s.cfl}")
     limit = s.cfl_limit()
@@ -273,6 +298,76 @@ def validate(scene: Scene) -> None:
         x = graded_vertices(c.L, min(me.cells, 10**6), me.grading, me.refine_at)
         if not np.all(np.diff(x) > 1e-12 * c.L):
             raise SceneError(f"mesh.grading = {me.grading} with {me.cells} cells makes cells of zero length")
+
+
+SEED_SAMPLES = 4001      # points of [0, L] where an R0 expression is checked
+
+
+def _check_seed(c: CellSpec) -> float:
+    """max R(x, 0) over [0, L]; an expression must be finite and ≥ 0 there."""
+    if not isinstance(c.R0, str):
+        if c.R0 < 0:
+            raise SceneError(f"cell.R0 must be ≥ 0, got {c.R0}")
+        return c.R0
+    x = np.linspace(0.0, c.L, SEED_SAMPLES)
+    try:
+        with np.errstate(all="ignore"):
+            r = c.R0_function()(x)
+    except (ArithmeticError, ValueError, TypeError) as exc:
+        raise SceneError(f"cell.R0 = {c.R0!r} cannot be evaluated on [0, L] ({exc.__class__.__name__})") from None
+    if not np.all(np.isfinite(r)):
+        raise SceneError(f"cell.R0 = {c.R0!r} is not finite at x = {x[~np.isfinite(r)][0]:.6g}")
+    if np.any(r < 0):
+        raise SceneError(f"cell.R0 = {c.R0!r} is negative at x = {x[r < 0][0]:.6g} (R0 must be ≥ 0)")
+    return float(r.max())
+
+
+_FIELD_FUNCTIONS = {"exp": np.exp, "log": np.log, "sqrt": np.sqrt, "abs": np.abs, "tanh": np.tanh,
+                    "sin": np.sin, "cos": np.cos, "min": np.minimum, "max": np.maximum}
+_FIELD_OPS = {**{k: v for k, v in {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+                                    ast.Div: operator.truediv}.items()}, ast.Pow: operator.pow}
+_FIELD_HELP = ("numbers, x, L, + - * / **, parentheses and the functions " + ", ".join(_FIELD_FUNCTIONS))
+
+
+def _parse_field(expr: str, key: str):
+    try:
+        tree = ast.parse(expr, mode="eval").body
+    except SyntaxError:
+        raise SceneError(f"{key} = {expr!r} is not a valid expression; it may use {_FIELD_HELP}") from None
+    _check_field(tree, key, expr)
+    return tree
+
+
+def _check_field(node, key, expr) -> None:
+    """The expression uses only what _eval_field knows (checked once, before any run)."""
+    ok = (isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool)) \
+        or (isinstance(node, ast.Name) and node.id in ("x", "L"))
+    if isinstance(node, ast.BinOp) and type(node.op) in _FIELD_OPS:
+        _check_field(node.left, key, expr), _check_field(node.right, key, expr)
+        ok = True
+    elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+        _check_field(node.operand, key, expr)
+        ok = True
+    elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FIELD_FUNCTIONS \
+            and not node.keywords and len(node.args) == (2 if node.func.id in ("min", "max") else 1):
+        for arg in node.args:
+            _check_field(arg, key, expr)
+        ok = True
+    if not ok:
+        raise SceneError(f"{key} = {expr!r}: {ast.unparse(node)!r} is not allowed; it may use {_FIELD_HELP}")
+
+
+def _eval_field(node, names):
+    if isinstance(node, ast.Constant):
+        return float(node.value)
+    if isinstance(node, ast.Name):
+        return names[node.id]
+    if isinstance(node, ast.BinOp):
+        return _FIELD_OPS[type(node.op)](_eval_field(node.left, names), _eval_field(node.right, names))
+    if isinstance(node, ast.UnaryOp):
+        v = _eval_field(node.operand, names)
+        return -v if isinstance(node.op, ast.USub) else v
+    return _FIELD_FUNCTIONS[node.func.id](*(_eval_field(a, names) for a in node.args))
 
 
 def evaluate_time(expr, events: dict) -> float:

@@ -22,7 +22,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat
+from . import compat, dead_zone
 from .discretisation import R_FIELD, Discretisation
 from .errors import SolverError
 
@@ -120,12 +120,8 @@ class PositivityLimiter:
     def __init__(self, disc: Discretisation):
         self.disc = disc
         self.dg = disc.scheme.family == "dg"
-        VR, mR = disc.sub[R_FIELD]
         if self.dg:
-            cd = compat.cell_dofs(VR, disc.ncells)
-            xw = compat.dof_x(VR)
-            order = np.argsort(xw[cd], axis=1)
-            self.cell_R = mR[np.take_along_axis(cd, order, axis=1)]   # W dofs sorted by x
+            self.cell_R = disc.R_cell_dofs()                           # W dofs sorted by x
             wts = disc.weights[self.cell_R]
             self.mean_w = wts / wts.sum(axis=1, keepdims=True)
         self.p2_view = self._p2_columns(disc) if self.dg and disc.scheme.degree == 2 else None
@@ -258,6 +254,9 @@ class TimeStepper:
             self._setup_explicit()
         else:
             self._setup_implicit()
+        self.dead_zone = None
+        if self.scheme.dead_zone and self.scheme.family == "dg" and dead_zone.applies(disc.cell.model, disc.R_in):
+            self.dead_zone = dead_zone.DeadZone(disc, self.X.getArray(readonly=True)[: self.n])
         self.ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
         self.ts.setMaxSteps(10**9)
         self.ts.setTime(0.0)
@@ -432,6 +431,13 @@ class TimeStepper:
         subnormal = np.abs(own) < SUBNORMAL
         if subnormal.any():
             own[subnormal] = 0.0
+        if self.dead_zone is not None:          # R ≡ 0 above the exact edge (collective)
+            gone = self.dead_zone.apply(a, t, every_step=not self.scheme.explicit)
+            if gone and self.scheme.explicit:
+                if self.owns_outflow:
+                    a[self.n] += gone
+            elif gone and self.quadrature:
+                self.outflow_offset += gone
         R = self.disc.R_values(own)
         signum = float((self.stop_flag.signum if self.stop_flag else None) or 0)
         local = np.array([signum, 0.0 if np.isfinite(a).all() else 1.0,
@@ -479,10 +485,13 @@ class TimeStepper:
             self.progress(t)
 
     # -- checkpoints and interrupts ---------------------------------------------------
-    def limiter_counters(self) -> dict:
-        if self.limiter is None:
-            return {}
-        return {"negative_means": self.limiter.negative_means, "redistributed": self.limiter.redistributed}
+    def device_counters(self) -> dict:
+        """What the positivity limiter and the dead zone did (kept through restarts)."""
+        out = {} if self.limiter is None else {"negative_means": self.limiter.negative_means,
+                                               "redistributed": self.limiter.redistributed}
+        if self.dead_zone is not None:
+            out.update(self.dead_zone.counters())
+        return out
 
     def resume(self, t, step, dt_cfl, outflow, record_lists, record_scalars, counters) -> None:
         """Continue from a checkpoint: the dolfinx function already holds the state."""
@@ -504,6 +513,9 @@ class TimeStepper:
         if self.limiter is not None:
             self.limiter.negative_means = int(counters.get("negative_means", 0))
             self.limiter.redistributed = float(counters.get("redistributed", 0.0))
+        if self.dead_zone is not None:
+            self.dead_zone.restart_at(t)
+            self.dead_zone.restore(counters)
 
     # -- driving ---------------------------------------------------------------------
     def advance_to(self, t_goal: float) -> None:
@@ -564,7 +576,8 @@ class TimeStepper:
             local = float(c.getArray(readonly=True)[0]) if self.comm.rank == 0 and self._solved else 0.0
             return self.outflow_offset + self.comm.allreduce(local, op=MPI.SUM)
         t, q = np.asarray(self.record.t), np.asarray(self.record.Q0)
-        return float(np.sum(0.5 * (q[1:] + q[:-1]) * np.diff(t)))
+        gone = self.dead_zone.to_outflow if self.dead_zone is not None else 0.0
+        return float(np.sum(0.5 * (q[1:] + q[:-1]) * np.diff(t))) + gone
 
     @property
     def outflow_method(self) -> str:

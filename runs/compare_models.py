@@ -4,15 +4,19 @@
 
 The interpolated exchange E(R) = v_uh R/(R + ξ') is compared with the saturated
 E = v_uh for ξ' ∈ {1, 3, 10} d, with the same seed layer R(x, 0) = R₀ = 10 d in
-both, on runs/interpolated.toml's mesh and scheme (DG-P1, SSP-RK3).  Each run goes
-to 1.5 × t_end of the saturated stages.  Measured:
+both, on runs/interpolated.toml's mesh and scheme (DG-P1, SSP-RK3; the interpolated runs
+keep R ≡ 0 above their exact edge, fem/dead_zone.py).  Each run goes to 1.5 × t_end of
+the saturated stages.  runs/interpolated_refinement.py shows that these figures are
+within 1% of a 4× finer mesh.  Measured:
 
 * R_max, when and where it is reached;
 * t_end, the first time after the peak when ∫R dx < 1e-6 × its maximum;
 * the total outflow ∫Q(R(0, t)) dt;
 * where the uphill front stops: the first x, from the bottom, where the final
   h̃ exceeds 10⁻³ηL (x = L: the heap relaxed to θ_n everywhere);
-* the final slope profile (plotted).
+* the mean final slope above that point, h̃(L)/(L − x_stop), and the final slope
+  profile (plotted);
+* for the interpolated runs, their own resolution verdict (fem/resolution.py).
 
 Writes compare.csv, compare.json and compare.png.
 """
@@ -59,7 +63,8 @@ def measure(r, eta: float, L: float) -> dict:
     return {"R_max": m["R_max"], "t_R_max": m["t_R_max"], "x_R_max": m["x_R_max"], "t_end": t_end,
             "outflow_total": m["outflow_total"], "front_stop": front,
             "mean_slope_above_front": (h_top / (L - front)) if front < L else 0.0, "mass_balance": m["mass_balance"],
-            "R_min": m["R_min"], "solve_s": r.summary["wall_s"]["solve"]}
+            "R_min": m["R_min"], "solve_s": r.summary["wall_s"]["solve"],
+            "verdict": (r.summary.get("resolution") or {}).get("verdict", "analytic stages")}
 
 
 def main(out: Path, cells: int) -> list[dict]:

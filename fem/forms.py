@@ -17,6 +17,8 @@ characteristic moves downhill and the upwind state is the one on the right,
     A_R(R; w) = ∫ Q(R) ∂ₓw dx − Σ_facets Q(R_up) n⁺ (w⁺ − w⁻) − ∫_{x=0,L} Q(R_b) n w ds,
 
 with R_b = R_in at the inflow x = L (weak; 0 unless the scene sets cell.R_in) and the interior trace at x = 0.
+Where the exchange vanishes with R (interpolated), the upwind trace is max(R_up, 0): fronts
+run into R = 0 there, and a stage undershoot must not carry negative mass across a facet.
 The exchange term of the R equation is *minus the h̃ operator tested with w_R*:
 the rolling phase gains exactly what the static phase loses, so
 ∫(h̃ + R) dx changes only by the outflow −Q(R(0)) (discrete mass balance).
@@ -63,9 +65,12 @@ def dg_advection_upwind(u, w, speed, inflow_value, n):
     return vol + interior + boundary
 
 
-def dg_downhill_conservative(R, w, flux, inflow_value, n):
-    """A(R; w) for ∂ₜR − ∂ₓQ(R) = 0 with the Godunov (upwind, right-state) flux."""
+def dg_downhill_conservative(R, w, flux, inflow_value, n, positive_trace=False):
+    """A(R; w) for ∂ₜR − ∂ₓQ(R) = 0 with the Godunov (upwind, right-state) flux; with
+    `positive_trace`, the upwind trace is max(R_up, 0), so that no negative layer crosses a facet."""
     R_up = ufl.conditional(ufl.lt(n("+")[0], 0.0), R("+"), R("-"))
+    if positive_trace:
+        R_up = ufl.max_value(R_up, 0.0)
     R_b = ufl.conditional(ufl.lt(n[0], 0.0), R, inflow_value)
     dx, dS, ds = measures(n)
     vol = flux(R) * w.dx(0) * dx
@@ -80,8 +85,11 @@ def dg_residual(model, u, u_dot, w, mesh, R_in=0.0):
     wh, wR = ufl.split(w)
     n = ufl.FacetNormal(mesh)
     E = model.exchange_rate(R)
+    # where the exchange vanishes with R, fronts run into R = 0 (a trigger's leading shock): an
+    # undershoot in a stage must not carry negative mass into the empty cells ahead
+    positive = float(model.exchange_rate(0.0)) == 0.0
     a = (dg_advection_upwind(h, wh - wR, E, 0.0, n)
-         + dg_downhill_conservative(R, wR, model.flux, R_in, n))
+         + dg_downhill_conservative(R, wR, model.flux, R_in, n, positive_trace=positive))
     if u_dot is None:
         return a
     hd, Rd = ufl.split(u_dot)

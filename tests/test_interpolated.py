@@ -187,6 +187,9 @@ def test_localized_trigger_starts_its_own_edge():
         assert np.all(r.frames["R"][k][r.vertex_x[:, 0] >= xe] == 0.0)
         assert r.frames["R"][k][r.vertex_x[:, 1] < xe].max() > 1.0
     assert abs(r.summary["measured"]["mass_balance"]) <= 1e-10
+    # the trigger's leading shock runs into R = 0: with the positive upwind trace no stage
+    # undershoot flows into the empty cells ahead (before it: up to 50 negative means a step)
+    assert r.summary["measured"]["negative_mean_cells"] == 0
 
 
 def test_R0_expression_values():
@@ -219,3 +222,14 @@ def test_restart_keeps_the_dead_zone(tmp_path):
     assert sa["steps"] == sb["steps"]
     assert sa["dead_zone"] == sb["dead_zone"]
     assert sa["measured"]["mass_balance"] == sb["measured"]["mass_balance"]
+
+
+def test_graded_mesh_keeps_balance_positivity_and_the_edge():
+    """A mesh graded by 10 (small cells at both ends): mass to 1e-10, R ≥ −1e-12 R_max, and R = 0
+    in every cell above the edge."""
+    r = run(scene.load(SCENE, ["mesh.cells=300", "mesh.grading=10.0", 'mesh.refine_at="both"',
+                               'output.times=["0.5*t1", "t_exit", "t2"]', "output.resolution_check=false"]))
+    m = r.summary["measured"]
+    assert abs(m["mass_balance"]) <= 1e-10 and m["R_min"] >= -1e-12 * m["R_max"]
+    for k, t in enumerate(r.times):
+        assert np.all(r.frames["R"][k][r.vertex_x[:, 0] >= 1000.0 - t] == 0.0)

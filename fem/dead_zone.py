@@ -87,6 +87,7 @@ class DeadZone:
         self.ncells_global = len(self.all_bottoms)
         self.edge = initial_edge(disc, owned_array)
         self.n_dead = self._dead_count(0.0)
+        self.changed = False          # did the last `apply` change the state (same on every rank)
         self.moved = 0.0              # Σ |mass moved| over the run
         self.to_outflow = 0.0         # the part that left through x = 0
         log.info("dead zone: R ≡ 0 above x_e(t) = %.6g − %.6g t", self.edge.x0, self.edge.speed)
@@ -104,6 +105,7 @@ class DeadZone:
         Explicit DG keeps dead cells exactly zero, so only the steps where the edge crosses
         a vertex need work (and communication); implicit solves pass `every_step`."""
         n_dead = self._dead_count(t)
+        self.changed = False
         if n_dead == self.n_dead and not every_step:
             return 0.0
         self.n_dead = n_dead
@@ -117,6 +119,7 @@ class DeadZone:
         pairs = list(zip(self.global_index[dead].tolist(), mass.tolist()))
         if self.comm.size > 1:
             pairs = [p for part in self.comm.allgather(pairs) for p in part]
+        self.changed = bool(pairs)             # the same on every rank
         total = 0.0
         for _, m in sorted(pairs, reverse=True):                   # from the top down, on every rank alike
             total += m

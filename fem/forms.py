@@ -84,10 +84,12 @@ def dg_residual(model, u, u_dot, w, mesh, R_in=0.0):
     h, R = ufl.split(u)
     wh, wR = ufl.split(w)
     n = ufl.FacetNormal(mesh)
-    E = model.exchange_rate(R)
     # where the exchange vanishes with R, fronts run into R = 0 (a trigger's leading shock): an
-    # undershoot in a stage must not carry negative mass into the empty cells ahead
+    # undershoot in a stage must not carry negative mass into the empty cells ahead, and the
+    # exchange is taken at R⁺ = max(R, 0), where its law is defined (v_uh R/(R + ξ') has a
+    # pole at R = −ξ', which a Newton iterate near R = 0 can reach)
     positive = float(model.exchange_rate(0.0)) == 0.0
+    E = model.exchange_rate(ufl.max_value(R, 0.0) if positive else R)
     a = (dg_advection_upwind(h, wh - wR, E, 0.0, n)
          + dg_downhill_conservative(R, wR, model.flux, R_in, n, positive_trace=positive))
     if u_dot is None:
@@ -112,7 +114,7 @@ def supg_residual(model, u, u_dot, w, mesh, dt, degree):
     hd, Rd = ufl.split(u_dot)
     wh, wR = ufl.split(w)
     hK = ufl.CellDiameter(mesh)
-    E = model.exchange_rate(R)
+    E = model.exchange_rate(ufl.max_value(R, 0.0) if float(model.exchange_rate(0.0)) == 0.0 else R)
     v = model.speed(R)
     r_h = hd + E * h.dx(0)
     r_R = Rd - v * R.dx(0) - E * h.dx(0)

@@ -433,6 +433,8 @@ class TimeStepper:
             own[subnormal] = 0.0
         if self.dead_zone is not None:          # R ≡ 0 above the exact edge (collective)
             gone = self.dead_zone.apply(a, t, every_step=not self.scheme.explicit)
+            if self.dead_zone.changed and not self.scheme.explicit:
+                ts.restartStep()                 # the state changed: no stale u̇ or history
             if gone and self.scheme.explicit:
                 if self.owns_outflow:
                     a[self.n] += gone

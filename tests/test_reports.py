@@ -16,7 +16,7 @@ def load(name):
 
 
 def test_compare_models(tmp_path):
-    # 1000 cells: coarser meshes do not resolve the interpolated model (README, "Resolution")
+    # the delivered 1000 cells: within 0.24% of 4000 cells (README, "The interpolated model, refined")
     rows = {r["model"]: r for r in load("compare_models").main(tmp_path, cells=1000)}
     for f in ("compare.csv", "compare.json", "compare.png"):
         assert (tmp_path / f).is_file()
@@ -29,7 +29,19 @@ def test_compare_models(tmp_path):
     # a larger saturation length means weaker erosion: a lower crest, less outflow, an earlier stop
     assert sat["R_max"] > inter[0]["R_max"] > inter[1]["R_max"] > inter[2]["R_max"]
     assert inter[2]["outflow_total"] < inter[1]["outflow_total"] < sat["outflow_total"]
-    assert inter[2]["front_stop"] < inter[1]["front_stop"] < L
+    assert inter[2]["front_stop"] < inter[1]["front_stop"] < inter[0]["front_stop"] < L
+    # the exact edge bounds the stop: x is eroded to θ_n only while x < L − Γd·t, and at most
+    # by v_uh·η per unit time, so x_stop ≤ L v_uh/(v_uh + Γd) = 750 (one cell of slack);
+    # the lagging edge without the dead zone gave 751 for ξ' = 3 and 999 for ξ' = 1
+    for r in inter:
+        assert r["front_stop"] <= 750.0 + 1.0, r
+        assert r["verdict"] == "resolved", r
+    # the top is hardly eroded (its cell dies at t = h/(Γd)): the mean slope above the stop is
+    # ηL/(L − x_stop) up to that and to the cell that x_stop falls in (measured −2.0% … −0.5%),
+    # steeper than θ_max
+    for r in inter:
+        assert r["mean_slope_above_front"] == pytest.approx(eta * L / (L - r["front_stop"]), rel=0.03), r
+        assert r["mean_slope_above_front"] > eta
     for r in rows.values():
         assert abs(r["mass_balance"]) <= 1e-10 and r["R_min"] >= -1e-12
 

@@ -140,6 +140,7 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
         mesh = compat.interval_mesh(comm, vertices)
         disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer, R_in=scene.cell.R_in)
         disc.set_initial(scene.cell.R0_function())
+        _check_initial_layer(scene, disc, comm)
         checks = _checks_resolution(scene) and not companion
         edge = (dead_zone.initial_edge(disc, disc.u.x.array[: disc.n_owned])
                 if checks and dead_zone.applies(cell.model, scene.cell.R_in) else None)
@@ -249,6 +250,18 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
         if folder is not None and not folder.committed:
             folder.discard()
         raise
+
+
+def _check_initial_layer(scene, disc, comm) -> None:
+    """R(x, 0) at the mesh's own nodes is finite and ≥ 0 (an expression may be checked on a
+    grid that misses a singular point; collective)."""
+    R = disc.u.x.array[disc.R_dofs]
+    bad = R[~np.isfinite(R) | (R < 0)]
+    found = comm.allgather(float(bad[0]) if bad.size else None)
+    found = [v for v in found if v is not None]
+    if found:
+        raise SceneError(f"cell.R0 = {scene.cell.R0!r} gives R = {found[0]} at a mesh node; R(x, 0) must be "
+                         "finite and ≥ 0")
 
 
 def _checks_resolution(scene) -> bool:

@@ -119,8 +119,12 @@ class CellSpec:
         """R(x, 0) as a function of an array of x (numbers and expressions alike)."""
         if isinstance(self.R0, str):
             tree = _parse_field(self.R0, "cell.R0")
-            return lambda x: np.broadcast_to(np.asarray(_eval_field(tree, {"x": x, "L": self.L}), float),
-                                             np.shape(x)).copy()
+
+            def R0_of(x):            # inf/nan are checked by the callers, not warned about
+                with np.errstate(all="ignore"):
+                    value = np.asarray(_eval_field(tree, {"x": x, "L": self.L}), float)
+                return np.broadcast_to(value, np.shape(x)).copy()
+            return R0_of
         return lambda x: np.full(np.shape(x), float(self.R0))
 
     @property

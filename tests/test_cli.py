@@ -59,6 +59,8 @@ BAD_SCENES = {
     "R0 expression not finite": scene_text(cell='L = 1000.0\nR0 = "1/(x - 500)"'),
     "R0 expression overflowing": scene_text(cell='L = 1000.0\nR0 = "10.0**400"'),
     "R0 of the wrong type": scene_text(cell="L = 1000.0\nR0 = true"),
+    "R0 singular at a mesh node the check grid misses": scene_text(
+        cell='L = 1000.0\nR0 = "abs(1/(x - 500.125))"', mesh="cells = 8000"),
     "interpolated seed that is zero everywhere": scene_text(model='exchange = "interpolated"\nxi_prime = 3.0',
                                                             cell='L = 1000.0\nR0 = "0*x"'),
     "the dead zone with SUPG": scene_text(model='exchange = "interpolated"\nxi_prime = 3.0',

@@ -117,7 +117,7 @@ def test_interpolated_tends_to_saturated_below_the_edge_as_xi_prime_vanishes():
     Above the edge the limit does not hold, for any ξ' > 0: there the interpolated R is
     exactly 0 (E(0) = 0), while the saturated exchange erodes at R = 0 too (the paper's
     convention, ERRATA 5), and that material then flows down across the edge.  So the
-    comparison is made at 0.5 t₁, on x < x_e (measured rate 0.70; 0.59 over the whole cell).
+    comparison is made at 0.5 t₁, on x < x_e (measured rate 0.69; 0.59 over the whole cell).
     """
     sat = run(_interpolated(500, ["0.5*t1"], exchange="saturated"))
     xe = 1000.0 - sat.times[0]

@@ -61,21 +61,24 @@ def test_sweep_on_two_ranks_equals_serial(tmp_path, rps):
 @pytest.mark.mpi
 @needs_mpi
 def test_a_failing_case_is_a_row_and_exit_2(tmp_path):
-    """Case 1 (400 cells, ξ' = 0.01, explicit) is stopped by the CFL guard on its own rank;
-    the other rank's case finishes, the table is written, the command exits 2."""
+    """Case 1 (ξ' = 0.001, Crank–Nicolson at CFL 20) fails its first Newton solve on its own rank;
+    the other rank's case (CFL 0.5) finishes, the table is written, the command exits 2."""
     sweep = _write(tmp_path, f'''scene = "{OPEN_CELL}"
 [set]
 "model.exchange" = "interpolated"
-"model.xi_prime" = 0.01
+"model.xi_prime" = 0.001
 "cell.R0" = 10.0
+"mesh.cells" = 400
+"scheme.ts" = "cn"
 "output.times" = ["0.05*t1"]
+"output.resolution_check" = false
 [vary]
-"mesh.cells" = [200, 400]
+"scheme.cfl" = [0.5, 20.0]
 ''')
     proc = run_cli("sweep", sweep, "--out", tmp_path / "out", "--quiet", ranks=2)
     assert proc.returncode == 2 and "1 of 2 sweep case(s) failed (1)" in proc.stderr, proc.stderr
     rows = _rows(tmp_path / "out")
-    assert rows[0]["status"] == "ok" and rows[1]["status"].startswith("failed: explicit CFL")
+    assert rows[0]["status"] == "ok" and rows[1]["status"].startswith("failed: time stepping failed")
     assert rows[1]["R_max"] == ""
 
 

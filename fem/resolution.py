@@ -51,19 +51,21 @@ def edge_offsets(times, node_x: np.ndarray, frames_R, edge, R_max: float) -> lis
     return rows
 
 
+def relative_l1_per_frame(a, b, name: str) -> list[float]:
+    """Per frame, the floored relative L1 difference of field `name` of run a from run b,
+    integrated on a's cells (b sampled there): fem's common error measure."""
+    errs, norms = [], []
+    for f, g in zip(a.frames[name], b.frames[name]):
+        e, n, _ = diagnostics.l1_error(a.vertex_x, a.node_x, f,
+                                       lambda x, g=g: diagnostics.sample(b.vertex_x, b.node_x, g, x))
+        errs.append(e)
+        norms.append(n)
+    return diagnostics.floored_relative(errs, norms)
+
+
 def frame_differences(fine, coarse) -> dict:
     """Largest floored relative L1 difference, over the frames, of each field (fine − coarse)."""
-    out = {}
-    for name in ("R", "h_tilde"):
-        errs, norms = [], []
-        for f, c in zip(fine.frames[name], coarse.frames[name]):
-            e, n, _ = diagnostics.l1_error(fine.vertex_x, fine.node_x, f,
-                                           lambda x, c=c: diagnostics.sample(coarse.vertex_x, coarse.node_x, c, x))
-            errs.append(e)
-            norms.append(n)
-        rel = diagnostics.floored_relative(errs, norms)
-        out[name] = float(max(rel)) if rel else 0.0
-    return out
+    return {name: float(max(relative_l1_per_frame(fine, coarse, name), default=0.0)) for name in ("R", "h_tilde")}
 
 
 def assess(cells: int, L: float, edge_rows: list[dict] | None, differences: dict | None) -> dict:

@@ -52,18 +52,9 @@ def scene_for(xi: float, cells: int, dead_zone: bool = True):
 
 
 def frame_differences(r, ref) -> dict:
-    from fem import diagnostics
+    from fem.resolution import relative_l1_per_frame
 
-    out = {}
-    for name in ("R", "h_tilde"):
-        errs, norms = [], []
-        for a, b in zip(r.frames[name], ref.frames[name]):
-            e, n, _ = diagnostics.l1_error(r.vertex_x, r.node_x, a,
-                                           lambda x, b=b: diagnostics.sample(ref.vertex_x, ref.node_x, b, x))
-            errs.append(e)
-            norms.append(n)
-        out[name] = diagnostics.floored_relative(errs, norms)
-    return out
+    return {name: relative_l1_per_frame(r, ref, name) for name in ("R", "h_tilde")}
 
 
 def main(out: Path, cells=(1000, 2000, 4000), xis=(1.0, 3.0, 10.0)) -> dict:

@@ -10,7 +10,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fem import diagnostics, resolution, scene
+from fem import resolution, scene
 from fem.errors import SceneError
 from fem.run import run
 from conftest import REPO, run_cli, summary
@@ -92,13 +92,7 @@ def _window_run(cells, dead_zone=True):
 
 
 def _rel_l1(coarse, fine, name):
-    errs, norms = [], []
-    for a, b in zip(coarse.frames[name], fine.frames[name]):
-        e, n, _ = diagnostics.l1_error(coarse.vertex_x, coarse.node_x, a,
-                                       lambda x, b=b: diagnostics.sample(fine.vertex_x, fine.node_x, b, x))
-        errs.append(e)
-        norms.append(n)
-    return diagnostics.floored_relative(errs, norms)
+    return resolution.relative_l1_per_frame(coarse, fine, name)
 
 
 @pytest.fixture(scope="module")

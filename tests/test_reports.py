@@ -16,7 +16,7 @@ def load(name):
 
 
 def test_compare_models(tmp_path):
-    # the delivered 1000 cells: within 0.24% of 4000 cells (README, "The interpolated model, refined")
+    # the delivered 1000 cells: within 0.2% of 4000 cells (README, "The interpolated model, refined")
     rows = {r["model"]: r for r in load("compare_models").main(tmp_path, cells=1000)}
     for f in ("compare.csv", "compare.json", "compare.png"):
         assert (tmp_path / f).is_file()
@@ -37,10 +37,9 @@ def test_compare_models(tmp_path):
         assert r["front_stop"] <= 750.0 + 1.0, r
         assert r["verdict"] == "resolved", r
     # the top is hardly eroded (its cell dies at t = h/(Γd)): the mean slope above the stop is
-    # ηL/(L − x_stop) up to that and to the cell that x_stop falls in (measured −2.0% … −0.5%),
-    # steeper than θ_max
+    # ηL/(L − x_stop) up to that (measured −0.1% … −0.01%), steeper than θ_max
     for r in inter:
-        assert r["mean_slope_above_front"] == pytest.approx(eta * L / (L - r["front_stop"]), rel=0.03), r
+        assert r["mean_slope_above_front"] == pytest.approx(eta * L / (L - r["front_stop"]), rel=0.01), r
         assert r["mean_slope_above_front"] > eta
     for r in rows.values():
         assert abs(r["mass_balance"]) <= 1e-10 and r["R_min"] >= -1e-12

@@ -328,8 +328,8 @@ def _check_seed(c: CellSpec) -> float:
 
 _FIELD_FUNCTIONS = {"exp": np.exp, "log": np.log, "sqrt": np.sqrt, "abs": np.abs, "tanh": np.tanh,
                     "sin": np.sin, "cos": np.cos, "min": np.minimum, "max": np.maximum}
-_FIELD_OPS = {**{k: v for k, v in {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
-                                    ast.Div: operator.truediv}.items()}, ast.Pow: operator.pow}
+_FIELD_OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,
+              ast.Pow: operator.pow}
 _FIELD_HELP = ("numbers, x, L, + - * / **, parentheses and the functions " + ", ".join(_FIELD_FUNCTIONS))
 
 

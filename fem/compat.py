@@ -235,6 +235,36 @@ class LinearFormAssembler:
             self.b.stateIncrease()
 
 
+def integral_kernels(compiled) -> dict:
+    """FFCx's `tabulate_tensor_float64` function pointers (cffi) of a compiled form, by integral
+    type: 0 cell, 1 exterior facet, 2 interior facet (the ufcx enum, the same on 0.5 and 0.9).
+    Only forms with at most one integral of each type, over the whole domain, are accepted."""
+    uf = compiled.ufcx_form
+    if BASIX_UFL:       # 0.9: one list, cut by offsets
+        off = uf.form_integral_offsets
+        found = {t: [(uf.form_integral_ids[j], uf.form_integrals[j]) for j in range(off[t], off[t + 1])]
+                 for t in range(3)}
+    else:               # 0.5: a function per integral type
+        found = {t: [(uf.integral_ids(t)[j], uf.integrals(t)[j]) for j in range(uf.num_integrals(t))]
+                 for t in range(3)}
+    if any(len(v) > 1 or any(i != -1 for i, _ in v) for v in found.values()):
+        raise ValueError("integral_kernels: a form with subdomain integrals is not supported")
+    return {t: v[0][1].tabulate_tensor_float64 for t, v in found.items() if v}
+
+
+def form_constants(compiled) -> np.ndarray:
+    """The packed constants of a compiled form (empty when it has none)."""
+    from dolfinx.cpp import fem as cpp_fem
+
+    return np.ascontiguousarray(cpp_fem.pack_constants(cpp_form(compiled)), dtype=np.float64)
+
+
+def geometry_nodes(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """(cells incl. ghosts, 2) geometry node indices of each cell, and the (nodes, 3) coordinates."""
+    g = np.asarray(_adjacency_array(mesh.geometry.dofmap), dtype=np.int64).reshape(-1, 2)
+    return g, np.ascontiguousarray(mesh.geometry.x, dtype=np.float64)
+
+
 def _same_function(cpp_coefficient, u) -> bool:
     return cpp_coefficient is u._cpp_object
 
@@ -284,9 +314,10 @@ def owned_cells(mesh) -> int:
     return mesh.topology.index_map(mesh.topology.dim).size_local
 
 
-def cell_dofs(V, ncells: int) -> np.ndarray:
-    """(ncells, dofs per cell) local dof indices of the first ncells cells."""
-    return np.asarray(_adjacency_array(V.dofmap.list), dtype=np.int32).reshape(-1, V.dofmap.dof_layout.num_dofs)[:ncells]
+def cell_dofs(V, ncells: int | None = None) -> np.ndarray:
+    """(ncells, dofs per cell) local dof indices of the first ncells cells (all, ghosts too, if None)."""
+    dofs = np.asarray(_adjacency_array(V.dofmap.list), dtype=np.int32).reshape(-1, V.dofmap.dof_layout.num_dofs)
+    return dofs if ncells is None else dofs[:ncells]
 
 
 def _adjacency_array(adjacency) -> np.ndarray:

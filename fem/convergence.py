@@ -232,12 +232,17 @@ def orders(rows: list[dict]) -> list[dict]:
     return out
 
 
-def wall_at_error(rs: list[dict], level: float) -> float:
-    """Wall time at which a method reaches rel_l1_R = level: along its ladder (by cells), the
-    first pair of neighbouring runs whose errors bracket the level, interpolated log-log;
-    NaN if the ladder does not reach it (no extrapolation)."""
-    pts = [(r["rel_l1_R"], r["wall_s"]) for r in sorted(rs, key=lambda r: r["cells"])
-           if r["rel_l1_R"] > 0 and r["wall_s"] > 0]
+MEASURES = {"t1": ("rel_l1_R", "wall_s"), "full": ("rel_l1_R_full", "wall_full_s")}
+
+
+def wall_at_error(rs: list[dict], level: float, measure: str = "t1") -> float:
+    """Wall time at which a method reaches an error level (measure "t1": rel_l1_R against
+    wall_s; "full": the largest error to t_end against the time to t_end): along its ladder
+    (by cells), the first pair of neighbouring runs whose errors bracket the level,
+    interpolated log-log; NaN if the ladder does not reach it (no extrapolation)."""
+    error, wall = MEASURES[measure]
+    pts = [(r[error], r[wall]) for r in sorted(rs, key=lambda r: r["cells"])
+           if r[error] > 0 and r[wall] > 0]
     for (e0, w0), (e1, w1) in zip(pts, pts[1:]):
         if e0 == level:
             return float(w0)
@@ -249,16 +254,16 @@ def wall_at_error(rs: list[dict], level: float) -> float:
     return float("nan")
 
 
-def ratios(rows: list[dict], levels=LEVELS) -> list[dict]:
+def ratios(rows: list[dict], levels=LEVELS, measure: str = "t1") -> list[dict]:
     """At each error level: the fastest FE scheme, its wall time and the baselines'."""
     names = list(dict.fromkeys(r["scheme"] for r in rows))
-    walls = {n: [wall_at_error([r for r in rows if r["scheme"] == n], lv) for lv in levels] for n in names}
+    walls = {n: [wall_at_error([r for r in rows if r["scheme"] == n], lv, measure) for lv in levels] for n in names}
     fe = [n for n in names if any(r["kind"] == "fe" for r in rows if r["scheme"] == n)]
     out = []
     for k, lv in enumerate(levels):
         reached = [(walls[n][k], n) for n in fe if np.isfinite(walls[n][k])]
         best_w, best = min(reached) if reached else (float("nan"), None)
-        row = {"level": lv, "best_fe": best, "best_fe_wall_s": best_w}
+        row = {"measure": measure, "level": lv, "best_fe": best, "best_fe_wall_s": best_w}
         for b in ("numpy-godunov", "numpy-muscl", "pyclaw-mc"):
             if b in walls:
                 row[f"{b}_wall_s"] = walls[b][k]
@@ -295,6 +300,8 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 def write_report(out: Path, scene: Scene, rows: list[dict], command: str) -> dict:
     orders_rows, ratio_rows = orders(rows), ratios(rows)
+    if any(r["steps_full"] > r["steps"] for r in rows):          # the runs went on to t_end
+        ratio_rows += ratios(rows, measure="full")
     info = {"scene": scene.name, "command": command, "python": platform.python_version(),
             "machine": platform.machine(), "levels": list(LEVELS),
             "orders": orders_rows, "ratios": ratio_rows, "rows": rows}
@@ -308,12 +315,13 @@ def write_report(out: Path, scene: Scene, rows: list[dict], command: str) -> dic
 def markdown_ratios(ratio_rows: list[dict]) -> str:
     def f(v, spec=".3g"):
         return "–" if v is None or not np.isfinite(v) else format(v, spec)
-    lines = ["| rel. L1 of R at t₁ | fastest FE scheme | its wall time [s] | numpy MUSCL [s] | MUSCL / FE | "
-             "PyClaw MC [s] | FE / PyClaw |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| error | rel. L1 of R | fastest FE scheme | its wall time [s] | numpy MUSCL [s] | MUSCL / FE | "
+             "PyClaw MC [s] | FE / PyClaw |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    where = {"t1": "at t₁", "full": "to t_end"}
     for r in ratio_rows:
         py = r.get("pyclaw-mc_wall_s", float("nan"))
         fe_over_py = r["best_fe_wall_s"] / py if np.isfinite(py) and r["best_fe"] else float("nan")
-        lines.append(f"| {r['level']:.0e} | {r['best_fe'] or '–'} | {f(r['best_fe_wall_s'])} | "
+        lines.append(f"| {where[r.get('measure', 't1')]} | {r['level']:.0e} | {r['best_fe'] or '–'} | {f(r['best_fe_wall_s'])} | "
                      f"{f(r.get('numpy-muscl_wall_s', float('nan')))} | {f(r.get('numpy-muscl_over_fe', float('nan')), '.2f')} | "
                      f"{f(py)} | {f(fe_over_py, '.2f')} |")
     return "\n".join(lines)

@@ -367,7 +367,7 @@ def _summary(scene, cell, events, result, rec, stepper, disc, balance, wall) -> 
         "model": {"velocity": scene.model.velocity, "exchange": scene.model.exchange, "R0": scene.cell.R0,
                   "R_in": scene.cell.R_in},
         "scheme": scene.scheme.family, "degree": scene.scheme.degree, "ts": scene.scheme.ts,
-        "cfl": scene.scheme.cfl, "cells": int(len(result.vertex_x)),
+        "cfl": scene.scheme.cfl, "assembler": stepper.assembler, "cells": int(len(result.vertex_x)),
         "dofs": int(disc.W.dofmap.index_map.size_global * disc.W.dofmap.index_map_bs),
         "ranks": disc.mesh.comm.size,
         "steps": stepper.steps,

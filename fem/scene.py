@@ -32,6 +32,8 @@ A scene has five sections; every key is optional and takes the default shown::
     cfl = 0.3               # Δt · max speed / smallest cell
     limiter = true          # mass-conserving positivity limiter for R
     dead_zone = true        # interpolated exchange, R_in = 0, DG: R ≡ 0 above the exact edge x0 − v(0)t
+    assembler = "auto"      # explicit DG: "fused" (one compiled call per stage, fem.fused; the
+                            # default, "auto") or "dolfinx" (DOLFINx's assembler, the reference)
 
     [output]
     times = ["t1", "t2"]    # numbers, or expressions of t1, t_exit, t2, t_end (of the saturated
@@ -71,6 +73,7 @@ class Scheme:
     cfl: float = 0.5        # Δt · max speed / h_min
     limiter: bool = True    # mass-conserving positivity device for R
     dead_zone: bool = True  # R ≡ 0 above the exact edge where E(0) = 0 and R_in = 0 (fem.dead_zone)
+    assembler: str = "auto"  # "fused" | "dolfinx" | "auto" (fused for explicit DG, DOLFINx otherwise)
 
     @property
     def explicit(self) -> bool:
@@ -85,6 +88,11 @@ class Scheme:
     @property
     def label(self) -> str:
         return f"{self.family.upper()}-P{self.degree}"
+
+    @property
+    def fused(self) -> bool:
+        """Whether the right-hand side is the fused compiled stage (fem.fused)."""
+        return self.assembler == "fused" or (self.assembler == "auto" and self.explicit and self.family == "dg")
 
 
 MAX_CELLS = 10_000_000
@@ -279,6 +287,11 @@ def validate(scene: Scene) -> None:
     if (s.dead_zone and s.family == "supg" and m.exchange == "interpolated" and c.R_in == 0.0):
         raise SceneError("scheme.dead_zone (R ≡ 0 above the exact edge of the interpolated model) needs DG; "
                          "use family = 'dg', or set scheme.dead_zone = false and accept the lagging edge")
+    if s.assembler not in ("auto", "fused", "dolfinx"):
+        raise SceneError(f"scheme.assembler must be 'auto', 'fused' or 'dolfinx', got {s.assembler!r}")
+    if s.assembler == "fused" and not (s.explicit and s.family == "dg"):
+        raise SceneError(f"scheme.assembler = 'fused' is the explicit DG right-hand side; {s.label} with ts = "
+                         f"{s.ts!r} assembles with DOLFINx (set assembler = 'auto' or 'dolfinx')")
     if s.cfl <= 0:
         raise SceneError(f"scheme.cfl must be > 0, got {s.cfl}")
     limit = s.cfl_limit()

@@ -1,7 +1,9 @@
 """PETSc time stepping (petsc4py TS) of a `Discretisation`.
 
 * Explicit DG (TS "ssp", SSP Runge–Kutta): u̇ = M⁻¹ b(u), with the block-diagonal
-  mass matrix inverted cell by cell once, and one MatMult per stage.  The state
+  mass matrix inverted cell by cell once.  By default a stage is one compiled call
+  (`fem.fused`: FFCx's kernels, the inverse mass blocks and Q(R(0)) in one numba loop);
+  `scheme.assembler = "dolfinx"` assembles b with DOLFINx and applies M⁻¹ by MatMult.  The state
   vector carries one extra entry, the cumulative outflow ∫Q(R(0,t))dt, integrated
   by the very same Runge–Kutta stages, so the mass balance closes to round-off.
 * Implicit (TS "cn", "beuler", "theta", "bdf", ...): IFunction F(u, u̇) and its
@@ -22,7 +24,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, dead_zone
+from . import compat, dead_zone, fused, scan
 from .discretisation import R_FIELD, Discretisation
 from .errors import SolverError
 
@@ -161,10 +163,7 @@ class PositivityLimiter:
         if self.p2_view is None:
             return True
         i, j, k = self.p2_view
-        R = self.disc.R_values(a)
-        ra, rb, rm = R[:, i], R[:, j], R[:, k]
-        bound = np.minimum(ra, rb) + np.minimum(rm - 0.5 * (ra + rb), 0.0)
-        local = bool(bound.size) and bool(bound.min() < 0.0)
+        local = bool(scan.p2_lower_bound(self.disc.R_values(a), i, j, k) < 0.0)
         return self.disc.mesh.comm.allreduce(local, op=MPI.LOR) if self.disc.mesh.comm.size > 1 else local
 
     def apply(self, a: np.ndarray) -> int:
@@ -248,6 +247,7 @@ class TimeStepper:
         self.n = disc.n_owned
         VR, to_W = disc.sub[R_FIELD]
         self.R_x = compat.dof_x(VR)[to_W < self.n]          # x of each owned R dof, as disc.R_dofs
+        self.scan = scan.StateScan(disc.R_dofs, disc.weights[disc.R_dofs], SUBNORMAL)
         self.ts = PETSc.TS().create(comm=self.comm)
         self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         if self.scheme.explicit:
@@ -289,11 +289,15 @@ class TimeStepper:
     # -- set-up -------------------------------------------------------------------
     def _setup_explicit(self) -> None:
         disc = self.disc
-        self.Minv = _block_inverse_mass(disc)
-        self.b = compat.create_vector(disc.rhs_form)
-        self.assembler = compat.LinearFormAssembler(disc.rhs_form, disc.u, self.b)
-        self.work = self.b.duplicate()
         self.owns_outflow = len(disc.outflow_dof) > 0
+        if self.scheme.fused:
+            self.fused = fused.FusedRHS(disc, self.n if self.owns_outflow else None)
+        else:
+            self.fused = None
+            self.Minv = _block_inverse_mass(disc)
+            self.b = compat.create_vector(disc.rhs_form)
+            self.dolfinx_assembler = compat.LinearFormAssembler(disc.rhs_form, disc.u, self.b)
+            self.work = self.b.duplicate()
         nloc = self.n + (1 if self.owns_outflow else 0)
         self.X = PETSc.Vec().createMPI((nloc, PETSc.DECIDE), comm=self.comm)
         x = self.X.getArray()
@@ -308,7 +312,7 @@ class TimeStepper:
                 opts.setValue("ts_ssp_type", "rks3")
             if not opts.hasName("ts_ssp_nstages"):
                 opts.setValue("ts_ssp_nstages", 4)
-        self.ts.setRHSFunction(self._rhs, self.F)
+        self.ts.setRHSFunction(self._rhs_fused if self.fused else self._rhs, self.F)
 
     def _setup_implicit(self) -> None:
         disc = self.disc
@@ -348,7 +352,7 @@ class TimeStepper:
 
     def _rhs(self, ts, t, X, F) -> None:
         a = self._load(X, self.disc.u)
-        self.assembler.assemble()
+        self.dolfinx_assembler.assemble()
         self.Minv.mult(self.b, self.work)
         f = F.getArray()
         rates = self.work.getArray(readonly=True)
@@ -358,6 +362,17 @@ class TimeStepper:
             self.R_rate = max(self.R_rate, float(R_rates.max()))
         if self.owns_outflow:
             f[self.n] = self.disc.outflow_rate_local(a)
+
+    def _rhs_fused(self, ts, t, X, F) -> None:
+        a = X.getArray(readonly=True)
+        if self.comm.size > 1:                   # the stage reads the ghost cells' values too
+            u = self.disc.u.x.array
+            u[: self.n] = a[: self.n]
+            compat.scatter_forward(self.disc.u)
+            a = u
+        rate = self.fused(a, F.getArray())
+        if rate > self.R_rate:
+            self.R_rate = rate
 
     def _ifunction(self, ts, t, X, Xdot, F) -> None:
         self._load(X, self.disc.u)
@@ -407,16 +422,19 @@ class TimeStepper:
         dt = c / self.disc.speed_bound(R_top)
         return c / self.disc.speed_bound(R_top, dR=rate * dt)
 
-    def _observe(self, t: float, a: np.ndarray, R_top: float, R_bottom: float) -> None:
+    def _observe(self, t: float, a: np.ndarray, R_top: float, R_bottom: float, scanned=None) -> None:
+        """Record a step: scanned = (index of max R in R_dofs, Σ wⱼRⱼ) of `a`, if known."""
         rec = self.record
-        q, R_integral = self._reduce(np.array([self.disc.outflow_rate_local(a),
-                                               self.disc.local_integrals(a)[1]]), MPI.SUM)
+        if scanned is None:
+            _, _, where, _, R_local = self.scan(a)
+        else:
+            where, R_local = scanned
+        q, R_integral = self._reduce(np.array([self.disc.outflow_rate_local(a), R_local]), MPI.SUM)
         rec.t.append(t)
         rec.Q0.append(float(q))
         rec.R_integral.append(float(R_integral))
         if R_top > rec.R_max:
-            R = self.disc.R_values(a)
-            local = self.R_x[int(np.argmax(R))] if R.size and R.max() == R_top else -np.inf
+            local = self.R_x[where] if where >= 0 and a[self.disc.R_dofs[where]] == R_top else -np.inf
             rec.R_max, rec.t_R_max = R_top, t
             rec.x_R_max = float(self._reduce(np.array([local]))[0])
         rec.R_min = min(rec.R_min, R_bottom)
@@ -428,9 +446,7 @@ class TimeStepper:
         t = ts.getTime()
         dt = t - self.t_prev                     # the step just taken (getTimeStep is the next one)
         self.t_prev = t
-        subnormal = np.abs(own) < SUBNORMAL
-        if subnormal.any():
-            own[subnormal] = 0.0
+        self.scan.flush(own)
         if self.dead_zone is not None:          # R ≡ 0 above the exact edge (collective)
             gone = self.dead_zone.apply(a, t, every_step=not self.scheme.explicit)
             if self.dead_zone.changed and not self.scheme.explicit:
@@ -440,10 +456,9 @@ class TimeStepper:
                     a[self.n] += gone
             elif gone and self.quadrature:
                 self.outflow_offset += gone
-        R = self.disc.R_values(own)
+        finite, R_top, where, R_bottom, R_local = self.scan(a)
         signum = float((self.stop_flag.signum if self.stop_flag else None) or 0)
-        local = np.array([signum, 0.0 if np.isfinite(a).all() else 1.0,
-                          R.max() if R.size else -np.inf, -R.min() if R.size else -np.inf, self.R_rate])
+        local = np.array([signum, 0.0 if finite else 1.0, R_top, -R_bottom, self.R_rate])
         signum, nonfinite, R_top, neg_bottom, rate = self._reduce(local)
         R_bottom = -neg_bottom
         if signum:
@@ -459,11 +474,13 @@ class TimeStepper:
             return
         # DG-P0/P1 are non-negative iff their nodal values are, and the CG device only looks at
         # nodal values; DG-P2 may dip between nodes (may_be_negative tests a bound)
+        scanned = (where, R_local)
         if self.limiter is not None and self.limiter.may_be_negative(own, R_bottom):
             limited = self.limiter.apply(own)
             self.record.limited_cells += limited
             if limited:
                 R_top, R_bottom = self._R_extremes(own)
+                scanned = None
         cfl = dt * self.disc.speed_bound(R_top) / self.disc.h_min
         limit = self.scheme.cfl_limit()
         if limit is not None and cfl > 2.0 * limit:
@@ -479,7 +496,7 @@ class TimeStepper:
                         cfl, limit, self.scheme.label, ts.getStepNumber(), t, self.scheme.cfl)
         self.record.cfl_max = max(self.record.cfl_max, cfl)
         self.record.dt.append(dt)
-        self._observe(t, own, R_top, R_bottom)
+        self._observe(t, own, R_top, R_bottom, scanned)
         self.dt_cfl = self._cfl_dt(R_top, rate)
         remaining = ts.getMaxTime() - t
         ts.setTimeStep(min(self.dt_cfl, remaining) if remaining > 0 else self.dt_cfl)
@@ -580,6 +597,11 @@ class TimeStepper:
         t, q = np.asarray(self.record.t), np.asarray(self.record.Q0)
         gone = self.dead_zone.to_outflow if self.dead_zone is not None else 0.0
         return float(np.sum(0.5 * (q[1:] + q[:-1]) * np.diff(t))) + gone
+
+    @property
+    def assembler(self) -> str:
+        """What assembles the right-hand side: "fused" (fem.fused) or "dolfinx"."""
+        return "fused" if self.scheme.explicit and self.fused is not None else "dolfinx"
 
     @property
     def outflow_method(self) -> str:

@@ -12,6 +12,7 @@ pytestmark = [pytest.mark.mpi, pytest.mark.skipif(shutil.which("mpirun") is None
 
 CASES = {
     "DG-P1 explicit": ["--set", "mesh.cells=300"],
+    "DG-P1 explicit, DOLFINx assembler": ["--set", "mesh.cells=300", "--set", 'scheme.assembler="dolfinx"'],
     "DG-P2 explicit": ["--set", "mesh.cells=150", "--set", "scheme.degree=2", "--set", "scheme.cfl=0.3"],
     "SUPG-P1 implicit": ["--set", "mesh.cells=200", "--set", 'scheme.family="supg"', "--set", 'scheme.ts="cn"'],
     "interpolated DG-P1": ["--scene", "interpolated.toml", "--set", "mesh.cells=300"],

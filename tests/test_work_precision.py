@@ -82,7 +82,19 @@ def test_ratios_pick_the_fastest_scheme():
         assert r["best_fe"] == "fe-a"
         assert np.isclose(r["numpy-muscl_over_fe"], 4.0) and np.isclose(r["pyclaw-mc_over_fe"], 0.5)
     table = convergence.markdown_ratios(out)
-    assert "| 1e-03 | fe-a |" in table and "| 4.00 |" in table and "| 2.00 |" in table
+    assert "| at t₁ | 1e-03 | fe-a |" in table and "| 4.00 |" in table and "| 2.00 |" in table
+
+
+def test_full_avalanche_ratios_use_the_full_columns():
+    """measure="full": the largest error to t_end against the time to t_end, not the t₁ pair."""
+    rows = [{"scheme": n, "kind": k, "cells": c, "rel_l1_R": 1.0, "wall_s": 1.0,
+             "rel_l1_R_full": 1e-2 * (c / 10) ** -2, "wall_full_s": w * (c / 10)}
+            for n, k, w in (("fe-a", "fe", 3e-3), ("pyclaw-mc", "baseline", 1e-3)) for c in (10, 20, 40, 80)]
+    out = convergence.ratios(rows, levels=(1e-3,), measure="full")
+    assert out[0]["measure"] == "full" and out[0]["best_fe"] == "fe-a"
+    assert np.isclose(out[0]["best_fe_wall_s"], 3e-3 * 10 ** 0.5, rtol=1e-12)
+    assert np.isclose(out[0]["pyclaw-mc_over_fe"], 1 / 3, rtol=1e-12)
+    assert "| to t_end | 1e-03 | fe-a |" in convergence.markdown_ratios(out)
 
 
 # -- the baselines ---------------------------------------------------------------------
@@ -188,7 +200,7 @@ def test_convergence_command_writes_the_report(tmp_path):
     assert (out / "work_precision.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     info = json.loads((out / "work_precision.json").read_text())
     assert info["rows"] and info["orders"] and "ratios" in info
-    assert "| rel. L1 of R at t₁ |" in proc.stdout
+    assert "| error | rel. L1 of R |" in proc.stdout and "| at t₁ |" in proc.stdout
 
 
 def test_convergence_full_avalanche_columns(tmp_path):

@@ -1,0 +1,284 @@
+r"""One compiled call per Runge–Kutta stage: u̇ = M⁻¹ b(u) for explicit DG.
+
+The UFL forms of `fem.forms` stay the single source of truth.  FFCx compiles them, and
+its kernels (`tabulate_tensor`, one per integral type) are called here from one numba
+loop instead of DOLFINx's assembler.  In one dimension the right-hand side of a cell
+K = [x_l, x_r] gathers three parts,
+
+    b_K = (cell integral over K) + (facet at x_l) + (facet at x_r),
+
+where a facet is interior (its kernel returns the parts of both neighbours: the left cell
+is "+", the right cell "−") or a boundary facet (the exterior kernel).  Each facet is
+tabulated once; each cell then adds its cell, left and right parts in that fixed order
+and applies its own block of the inverse mass matrix, u̇_K = M_K⁻¹ b_K.  A cell's rate so
+depends only on its own and its neighbours' values, through a fixed sequence of
+floating-point operations: the same on any number of ranks.  A rank tabulates the facets
+it shares with a ghost cell itself, so no reverse scatter is needed.  M_K is the mass
+form's own cell kernel, inverted once.
+
+The outflow rate Q(R(0)), the extra entry of the explicit state, is a functional
+∫ Q(R) ds tabulated on the facet at x = 0 in the same call, so every stage is one call.
+
+DOLFINx's assembler stays the reference path (`scheme.assembler = "dolfinx"`);
+`tests/test_fused.py` checks the two against each other to 1e-14.
+"""
+from __future__ import annotations
+
+import logging
+
+import cffi
+import numba
+import numpy as np
+import ufl
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
+
+from . import compat
+from .discretisation import R_FIELD, Discretisation
+
+log = logging.getLogger(__name__)
+
+_ffi = cffi.FFI()
+_PLUS, _MINUS = 0, 1
+
+
+@intrinsic
+def _tabulate(typingctx, address, A, w, c, coords, local, perm):
+    """Call the FFCx kernel at `address` on six data addresses (integers, no array views, so no
+    reference counting in the loops): tabulate_tensor(A, w, c, coordinate_dofs,
+    entity_local_index, quadrature_permutation)."""
+    sig = types.void(address, A, w, c, coords, local, perm)
+
+    def codegen(context, builder, signature, args):
+        byte_ptr = ir.IntType(8).as_pointer()
+        pointers = [builder.inttoptr(v, byte_ptr) for v in args[1:]]
+        function = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [byte_ptr] * 6).as_pointer())
+        builder.call(function, pointers)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+def kernel_address(kernel) -> int:
+    """The address of a cffi function pointer, as an integer."""
+    return int(_ffi.cast("uintptr_t", kernel))
+
+
+@numba.njit(cache=True)
+def _tabulate_cells(kernel, coords, size):
+    """The kernel of a coefficient-free form on each cell of coords: (cells, size)."""
+    out = np.zeros((coords.shape[0], size))
+    w = np.zeros(1)
+    local = np.zeros(2, dtype=np.int32)
+    perm = np.zeros(2, dtype=np.uint8)
+    for i in range(coords.shape[0]):
+        _tabulate(kernel, out.ctypes.data + 8 * size * i, w.ctypes.data, w.ctypes.data,
+                  coords.ctypes.data + 8 * coords.shape[1] * i, local.ctypes.data, perm.ctypes.data)
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _stage(u, f, consts, cell_kernel, exterior_kernel, interior_kernel, outflow_kernel, has_cell, block,
+           dofs, coords, order, neighbours, vertex_local, contiguous, minv_ref, inv_size, is_R, outflow_cell,
+           outflow_slot):
+    """f[dofs of K] = M_K⁻¹ b_K(u) for every owned cell K, swept along x; returns the largest
+    rate of R.
+
+    order: the owned cells sorted by x; neighbours[K] = (left cell, right cell), −1 at a
+    boundary; vertex_local[K] = (local index of K's left vertex, of its right vertex);
+    contiguous[K]: K's dofs are consecutive, its right neighbour's follow them and its
+    coordinates are the next row (then the facet kernel reads u and coords in place);
+    M_K⁻¹ = minv_ref / |K| (inv_size[K] = 1/|K|).  `block` is a tuple of m entries: its length,
+    the dofs per cell, is a compile-time constant, so the small loops are unrolled (2× faster
+    than with m a run-time number).  The kernels are called through data addresses, so that
+    the loop holds no array views (no reference counting per cell)."""
+    m = len(block)
+    g = coords.shape[1]
+    w = np.empty(m)
+    b = np.empty(m)
+    w2 = np.empty(2 * m)
+    c2 = np.empty(2 * g)
+    local = np.zeros(2, dtype=np.int32)
+    perm = np.zeros(2, dtype=np.uint8)
+    facets = np.zeros((2, 2 * m))            # the facets at x_l (row 0) and x_r (row 1) of the cell
+    Q = np.zeros(1)
+    pw, pb, pw2, pc2 = w.ctypes.data, b.ctypes.data, w2.ctypes.data, c2.ctypes.data
+    pconsts, pcoords, pperm, plocal = consts.ctypes.data, coords.ctypes.data, perm.ctypes.data, local.ctypes.data
+    pfacets, pQ, pu = facets.ctypes.data, Q.ctypes.data, u.ctypes.data
+    rate = -np.inf
+    previous = -1
+    for i in range(order.shape[0]):
+        K = order[i]
+        reuse = previous >= 0 and neighbours[K, 0] == previous
+        if reuse:                                # the facet at x_l was the last cell's facet at x_r
+            for j in range(2 * m):
+                facets[0, j] = facets[1, j]
+        for row in range(1 if reuse else 0, 2):
+            left = neighbours[K, 0] if row == 0 else K
+            right = K if row == 0 else neighbours[K, 1]
+            for j in range(2 * m):
+                facets[row, j] = 0.0
+            if row == 1 and contiguous[K]:       # K and its right neighbour are consecutive in u and coords
+                local[0] = vertex_local[K, 1]
+                local[1] = vertex_local[right, 0]
+                _tabulate(interior_kernel, pfacets + 16 * m, pu + 8 * dofs[K, 0], pconsts, pcoords + 8 * g * K,
+                          plocal, pperm)
+            elif left >= 0 and right >= 0:       # interior: left cell "+", right cell "−"
+                for j in range(m):
+                    w2[j] = u[dofs[left, j]]
+                    w2[m + j] = u[dofs[right, j]]
+                for j in range(g):
+                    c2[j] = coords[left, j]
+                    c2[g + j] = coords[right, j]
+                local[0] = vertex_local[left, 1]
+                local[1] = vertex_local[right, 0]
+                _tabulate(interior_kernel, pfacets + 16 * m * row, pw2, pconsts, pc2, plocal, pperm)
+            else:                                # a boundary facet of the cell alone
+                cell = left if left >= 0 else right
+                local[0] = vertex_local[cell, 1] if left >= 0 else vertex_local[cell, 0]
+                for j in range(m):
+                    w2[j] = u[dofs[cell, j]]
+                _tabulate(exterior_kernel, pfacets + 16 * m * row + (0 if left >= 0 else 8 * m), pw2, pconsts,
+                          pcoords + 8 * g * cell, plocal, pperm)
+        for j in range(m):
+            w[j] = u[dofs[K, j]]
+            b[j] = 0.0
+        if has_cell:
+            _tabulate(cell_kernel, pb, pw, pconsts, pcoords + 8 * g * K, plocal, pperm)
+        for j in range(m):                       # K is "−" at its facet x_l and "+" at x_r
+            b[j] = (b[j] + facets[0, m + j]) + facets[1, j]
+        for r in range(m):
+            s = 0.0
+            for j in range(m):
+                s += minv_ref[r, j] * b[j]
+            s *= inv_size[K]
+            f[dofs[K, r]] = s
+            if is_R[r] and s > rate:
+                rate = s
+        if K == outflow_cell:
+            local[0] = vertex_local[K, 0]
+            Q[0] = 0.0
+            _tabulate(outflow_kernel, pQ, pw, pconsts, pcoords + 8 * g * K, plocal, pperm)
+            f[outflow_slot] = Q[0]
+        previous = K
+    return rate
+
+
+@numba.njit(cache=True)
+def _packed_stage(u, f, ints, floats, meta, block):
+    """`_stage` on arrays packed into one int32 and one float64 array: a call with six
+    arguments costs about a microsecond less to dispatch than one with twenty."""
+    m = len(block)
+    cell_k, exterior_k, interior_k, outflow_k, has_cell, outflow_cell, outflow_slot, owned, cells, nconsts = meta
+    i0 = cells * m
+    i1 = i0 + owned
+    i2 = i1 + 2 * owned
+    i3 = i2 + 2 * cells
+    i4 = i3 + m
+    dofs = ints[:i0].reshape((cells, m))
+    order = ints[i0:i1]
+    neighbours = ints[i1:i2].reshape((owned, 2))
+    vertex_local = ints[i2:i3].reshape((cells, 2))
+    is_R = ints[i3:i4] != 0
+    contiguous = ints[i4:i4 + owned] != 0
+    f0 = 6 * cells
+    f1 = f0 + m * m
+    f2 = f1 + owned
+    coords = floats[:f0].reshape((cells, 6))
+    minv_ref = floats[f0:f1].reshape((m, m))
+    inv_size = floats[f1:f2]
+    consts = floats[f2:f2 + nconsts]
+    return _stage(u, f, consts, cell_k, exterior_k, interior_k, outflow_k, has_cell != 0, block, dofs, coords,
+                  order, neighbours, vertex_local, contiguous, minv_ref, inv_size, is_R, outflow_cell, outflow_slot)
+
+
+class FusedRHS:
+    """The explicit DG right-hand side u̇ = M⁻¹ b(u), and Q(R(0)), in one compiled call."""
+
+    def __init__(self, disc: Discretisation, outflow_slot: int | None):
+        form = compat.cpp_form(disc.rhs_form)
+        if len(form.coefficients) != 1 or not compat._same_function(form.coefficients[0], disc.u):
+            raise ValueError("FusedRHS needs a right-hand side whose only coefficient is u")
+        kernels = compat.integral_kernels(disc.rhs_form)
+        if 1 not in kernels and 2 not in kernels:
+            raise ValueError("FusedRHS needs the facet integrals of an upwind DG form")
+        self.consts = compat.form_constants(disc.rhs_form)
+        if self.consts.size == 0:
+            self.consts = np.zeros(1)
+        mesh = disc.mesh
+        self.dofs = np.ascontiguousarray(compat.cell_dofs(disc.W), dtype=np.int32)    # owned cells, then ghosts
+        nodes, x = compat.geometry_nodes(mesh)
+        nodes = nodes[: len(self.dofs)]
+        self.coords = np.ascontiguousarray(x[nodes].reshape(len(nodes), -1))           # (cells, 2·3)
+        owned = disc.ncells
+        self.order, self.neighbours, self.vertex_local, at_zero = self._chain(nodes, x[:, 0], owned, disc.cell.L)
+        m = self.dofs.shape[1]
+        mass = compat.integral_kernels(disc.mass_form)[0]
+        blocks = _tabulate_cells(kernel_address(mass), self.coords[:owned], m * m).reshape(owned, m, m)
+        # M_K = |K| M_ref, M_ref the mass kernel on the unit cell [0, 1] (the same on every rank, so
+        # that a cell's rate does not depend on the partition); checked on every cell
+        size = np.abs(np.diff(x[nodes[:owned], 0], axis=1))[:, 0]
+        unit = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0]])
+        reference = _tabulate_cells(kernel_address(mass), unit, m * m).reshape(m, m)
+        if owned and not np.allclose(blocks, size[:, None, None] * reference, rtol=1e-13, atol=0.0):
+            raise ValueError("FusedRHS: the cell mass matrices are not multiples of one reference block")
+        self.minv_ref = np.ascontiguousarray(np.linalg.inv(reference))
+        self.inv_size = np.ascontiguousarray(1.0 / size)
+        R_mask = np.zeros(len(disc.u.x.array), dtype=np.bool_)
+        R_mask[disc.sub[R_FIELD][1]] = True
+        layout = R_mask[self.dofs[:owned]]
+        if owned and not np.all(layout == layout[0]):
+            raise ValueError("FusedRHS: the cells do not share one dof layout")
+        self.is_R = np.ascontiguousarray(layout[0] if owned else np.zeros(m, dtype=np.bool_))
+        self.outflow_cell = at_zero if outflow_slot is not None else -1
+        self.outflow_slot = -1 if outflow_slot is None else int(outflow_slot)
+        R = ufl.split(disc.u)[R_FIELD]
+        self.outflow_form = compat.compile_form(disc.cell.model.flux(R) * ufl.ds(domain=mesh), disc.timer)
+        any_kernel = next(iter(kernels.values()))         # a stand-in where a form has no such integral
+        self.kernels = tuple(kernel_address(k) for k in (
+            kernels.get(0, any_kernel), kernels.get(1, any_kernel), kernels.get(2, any_kernel),
+            compat.integral_kernels(self.outflow_form)[1]))
+        self.has_cell = 0 in kernels
+        self.block = (0,) * m
+        if self.coords.shape[1] != 6:
+            raise ValueError("FusedRHS: expected 2 geometry nodes of 3 coordinates per cell")
+        right = self.neighbours[:, 1]
+        consecutive = np.all(np.diff(self.dofs, axis=1) == 1, axis=1)
+        self.contiguous = ((right == np.arange(owned) + 1) & consecutive[:owned]
+                           & (self.dofs[np.maximum(right, 0), 0] == self.dofs[:owned, 0] + m))
+        self.contiguous &= consecutive[np.maximum(right, 0)]
+        self.ints = np.concatenate([a.ravel() for a in (self.dofs, self.order, self.neighbours, self.vertex_local,
+                                                          self.is_R.astype(np.int32),
+                                                          self.contiguous.astype(np.int32))]).astype(np.int32)
+        self.floats = np.concatenate([a.ravel() for a in (self.coords, self.minv_ref, self.inv_size, self.consts)])
+        self.meta = (*self.kernels, int(self.has_cell), self.outflow_cell, self.outflow_slot, owned,
+                     len(self.dofs), len(self.consts))
+
+    @staticmethod
+    def _chain(nodes, node_x, owned, length):
+        """The owned cells sorted by x, each cell's (left, right) neighbour among the local
+        cells (−1 at x = 0 or x = L), the local index of each cell's (left, right) vertex, and
+        the owned cell at x = 0 (−1 if none)."""
+        cx = node_x[nodes]                                   # (cells, 2)
+        left_pos = np.argmin(cx, axis=1)
+        cells = np.arange(len(nodes))
+        left_node, right_node = nodes[cells, left_pos], nodes[cells, 1 - left_pos]
+        cell_left_of = np.full(len(node_x), -1, dtype=np.int64)     # the cell whose right vertex is the node
+        cell_right_of = np.full(len(node_x), -1, dtype=np.int64)    # the cell whose left vertex is the node
+        cell_left_of[right_node] = cells
+        cell_right_of[left_node] = cells
+        neighbours = np.stack([cell_left_of[left_node], cell_right_of[right_node]], axis=1)[:owned]
+        ends = np.concatenate([cx[:owned].min(axis=1)[neighbours[:, 0] < 0], cx[:owned].max(axis=1)[neighbours[:, 1] < 0]])
+        if not np.all((ends == 0.0) | (ends == length)):
+            raise ValueError("FusedRHS: an owned cell has no neighbour inside the cell (ghost cells missing)")
+        vertex_local = np.stack([left_pos, 1 - left_pos], axis=1).astype(np.int32)
+        order = np.argsort(cx[:owned].min(axis=1), kind="stable").astype(np.int32)
+        zero = np.flatnonzero(cx[:owned].min(axis=1) == 0.0)
+        return (order, np.ascontiguousarray(neighbours, dtype=np.int32), np.ascontiguousarray(vertex_local),
+                int(zero[0]) if len(zero) else -1)
+
+    def __call__(self, u: np.ndarray, f: np.ndarray) -> float:
+        """f ← M⁻¹ b(u) on the owned dofs (and Q(R(0)) in its slot); u holds the owned values, then
+        the ghosts.  Returns the largest rate of R (−inf without cells)."""
+        return _packed_stage(u, f, self.ints, self.floats, self.meta, self.block)

@@ -48,6 +48,8 @@ def _tabulate(typingctx, address, A, w, c, coords, local, perm):
     """Call the FFCx kernel at `address` on six data addresses (integers, no array views, so no
     reference counting in the loops): tabulate_tensor(A, w, c, coordinate_dofs,
     entity_local_index, quadrature_permutation)."""
+    if not all(isinstance(t, types.Integer) and t.signed for t in (address, A, w, c, coords, local, perm)):
+        raise numba.core.errors.TypingError("_tabulate takes seven signed integer addresses")
     sig = types.void(address, A, w, c, coords, local, perm)
 
     def codegen(context, builder, signature, args):
@@ -58,6 +60,11 @@ def _tabulate(typingctx, address, A, w, c, coords, local, perm):
         return context.get_dummy_value()
 
     return sig, codegen
+
+
+@numba.njit(cache=True, inline="always")
+def _address(a):
+    return np.int64(a.ctypes.data)
 
 
 def kernel_address(kernel) -> int:
@@ -73,8 +80,8 @@ def _tabulate_cells(kernel, coords, size):
     local = np.zeros(2, dtype=np.int32)
     perm = np.zeros(2, dtype=np.uint8)
     for i in range(coords.shape[0]):
-        _tabulate(kernel, out.ctypes.data + 8 * size * i, w.ctypes.data, w.ctypes.data,
-                  coords.ctypes.data + 8 * coords.shape[1] * i, local.ctypes.data, perm.ctypes.data)
+        _tabulate(kernel, _address(out) + 8 * size * i, _address(w), _address(w),
+                  _address(coords) + 8 * coords.shape[1] * i, _address(local), _address(perm))
     return out
 
 
@@ -103,27 +110,29 @@ def _stage(u, f, consts, cell_kernel, exterior_kernel, interior_kernel, outflow_
     perm = np.zeros(2, dtype=np.uint8)
     facets = np.zeros((2, 2 * m))            # the facets at x_l (row 0) and x_r (row 1) of the cell
     Q = np.zeros(1)
-    pw, pb, pw2, pc2 = w.ctypes.data, b.ctypes.data, w2.ctypes.data, c2.ctypes.data
-    pconsts, pcoords, pperm, plocal = consts.ctypes.data, coords.ctypes.data, perm.ctypes.data, local.ctypes.data
-    pfacets, pQ, pu = facets.ctypes.data, Q.ctypes.data, u.ctypes.data
+    # data addresses as signed integers (uintp + int would be a float in numba)
+    pw, pb, pw2, pc2 = _address(w), _address(b), _address(w2), _address(c2)
+    pconsts, pcoords, pperm, plocal = _address(consts), _address(coords), _address(perm), _address(local)
+    pfacets, pQ, pu = _address(facets), _address(Q), _address(u)
     rate = -np.inf
     previous = -1
+    at_left, at_right = 0, 1                     # the rows of `facets` that hold the facets at x_l and x_r
     for i in range(order.shape[0]):
         K = order[i]
         reuse = previous >= 0 and neighbours[K, 0] == previous
         if reuse:                                # the facet at x_l was the last cell's facet at x_r
-            for j in range(2 * m):
-                facets[0, j] = facets[1, j]
-        for row in range(1 if reuse else 0, 2):
-            left = neighbours[K, 0] if row == 0 else K
-            right = K if row == 0 else neighbours[K, 1]
+            at_left, at_right = at_right, at_left
+        for side in range(1 if reuse else 0, 2):
+            row = at_left if side == 0 else at_right
+            left = neighbours[K, 0] if side == 0 else K
+            right = K if side == 0 else neighbours[K, 1]
             for j in range(2 * m):
                 facets[row, j] = 0.0
-            if row == 1 and contiguous[K]:       # K and its right neighbour are consecutive in u and coords
+            if side == 1 and contiguous[K]:      # K and its right neighbour are consecutive in u and coords
                 local[0] = vertex_local[K, 1]
                 local[1] = vertex_local[right, 0]
-                _tabulate(interior_kernel, pfacets + 16 * m, pu + 8 * dofs[K, 0], pconsts, pcoords + 8 * g * K,
-                          plocal, pperm)
+                _tabulate(interior_kernel, pfacets + 16 * m * row, pu + 8 * dofs[K, 0], pconsts,
+                          pcoords + 8 * g * K, plocal, pperm)
             elif left >= 0 and right >= 0:       # interior: left cell "+", right cell "−"
                 for j in range(m):
                     w2[j] = u[dofs[left, j]]
@@ -141,13 +150,18 @@ def _stage(u, f, consts, cell_kernel, exterior_kernel, interior_kernel, outflow_
                     w2[j] = u[dofs[cell, j]]
                 _tabulate(exterior_kernel, pfacets + 16 * m * row + (0 if left >= 0 else 8 * m), pw2, pconsts,
                           pcoords + 8 * g * cell, plocal, pperm)
+        if contiguous[K]:                        # K's own values, read in place
+            pK = pu + 8 * dofs[K, 0]
+        else:
+            for j in range(m):
+                w[j] = u[dofs[K, j]]
+            pK = pw
         for j in range(m):
-            w[j] = u[dofs[K, j]]
             b[j] = 0.0
         if has_cell:
-            _tabulate(cell_kernel, pb, pw, pconsts, pcoords + 8 * g * K, plocal, pperm)
+            _tabulate(cell_kernel, pb, pK, pconsts, pcoords + 8 * g * K, plocal, pperm)
         for j in range(m):                       # K is "−" at its facet x_l and "+" at x_r
-            b[j] = (b[j] + facets[0, m + j]) + facets[1, j]
+            b[j] = (b[j] + facets[at_left, m + j]) + facets[at_right, j]
         for r in range(m):
             s = 0.0
             for j in range(m):
@@ -159,7 +173,7 @@ def _stage(u, f, consts, cell_kernel, exterior_kernel, interior_kernel, outflow_
         if K == outflow_cell:
             local[0] = vertex_local[K, 0]
             Q[0] = 0.0
-            _tabulate(outflow_kernel, pQ, pw, pconsts, pcoords + 8 * g * K, plocal, pperm)
+            _tabulate(outflow_kernel, pQ, pK, pconsts, pcoords + 8 * g * K, plocal, pperm)
             f[outflow_slot] = Q[0]
         previous = K
     return rate

@@ -88,7 +88,7 @@ def _tabulate_cells(kernel, coords, size):
 @numba.njit(cache=True, error_model="numpy")
 def _stage(u, f, consts, cell_kernel, exterior_kernel, interior_kernel, outflow_kernel, has_cell, block,
            dofs, coords, order, neighbours, vertex_local, contiguous, minv_ref, inv_size, is_R, outflow_cell,
-           outflow_slot):
+           outflow_slot, work, iwork):
     """f[dofs of K] = M_K⁻¹ b_K(u) for every owned cell K, swept along x; returns the largest
     rate of R.
 
@@ -99,17 +99,19 @@ def _stage(u, f, consts, cell_kernel, exterior_kernel, interior_kernel, outflow_
     M_K⁻¹ = minv_ref / |K| (inv_size[K] = 1/|K|).  `block` is a tuple of m entries: its length,
     the dofs per cell, is a compile-time constant, so the small loops are unrolled (2× faster
     than with m a run-time number).  The kernels are called through data addresses, so that
-    the loop holds no array views (no reference counting per cell)."""
+    the loop holds no array views (no reference counting per cell).  work (≥ 9m + 2g + 1
+    doubles) and iwork (4 int32, the last two zero: the quadrature permutations) are
+    preallocated work space."""
     m = len(block)
     g = coords.shape[1]
-    w = np.empty(m)
-    b = np.empty(m)
-    w2 = np.empty(2 * m)
-    c2 = np.empty(2 * g)
-    local = np.zeros(2, dtype=np.int32)
-    perm = np.zeros(2, dtype=np.uint8)
-    facets = np.zeros((2, 2 * m))            # the facets at x_l (row 0) and x_r (row 1) of the cell
-    Q = np.zeros(1)
+    w = work[:m]
+    b = work[m:2 * m]
+    w2 = work[2 * m:4 * m]
+    facets = work[4 * m:8 * m].reshape((2, 2 * m))   # the facets at x_l and x_r of the cell
+    c2 = work[8 * m:8 * m + 2 * g]
+    Q = work[8 * m + 2 * g:8 * m + 2 * g + 1]
+    local = iwork[:2]
+    perm = iwork[2:4]
     # data addresses as signed integers (uintp + int would be a float in numba)
     pw, pb, pw2, pc2 = _address(w), _address(b), _address(w2), _address(c2)
     pconsts, pcoords, pperm, plocal = _address(consts), _address(coords), _address(perm), _address(local)
@@ -180,11 +182,12 @@ def _stage(u, f, consts, cell_kernel, exterior_kernel, interior_kernel, outflow_
 
 
 @numba.njit(cache=True)
-def _packed_stage(u, f, ints, floats, meta, block):
-    """`_stage` on arrays packed into one int32 and one float64 array: a call with six
-    arguments costs about a microsecond less to dispatch than one with twenty."""
+def _packed_stage(u, f, ints, floats, meta, block, work, iwork):
+    """`_stage` on arrays packed into one int32 and one float64 array, meta an int64 array:
+    a call with eight arguments costs microseconds less to dispatch than one with twenty."""
     m = len(block)
-    cell_k, exterior_k, interior_k, outflow_k, has_cell, outflow_cell, outflow_slot, owned, cells, nconsts = meta
+    cell_k, exterior_k, interior_k, outflow_k = meta[0], meta[1], meta[2], meta[3]
+    has_cell, outflow_cell, outflow_slot, owned, cells, nconsts = meta[4], meta[5], meta[6], meta[7], meta[8], meta[9]
     i0 = cells * m
     i1 = i0 + owned
     i2 = i1 + 2 * owned
@@ -194,8 +197,8 @@ def _packed_stage(u, f, ints, floats, meta, block):
     order = ints[i0:i1]
     neighbours = ints[i1:i2].reshape((owned, 2))
     vertex_local = ints[i2:i3].reshape((cells, 2))
-    is_R = ints[i3:i4] != 0
-    contiguous = ints[i4:i4 + owned] != 0
+    is_R = ints[i3:i4]
+    contiguous = ints[i4:i4 + owned]
     f0 = 6 * cells
     f1 = f0 + m * m
     f2 = f1 + owned
@@ -204,7 +207,8 @@ def _packed_stage(u, f, ints, floats, meta, block):
     inv_size = floats[f1:f2]
     consts = floats[f2:f2 + nconsts]
     return _stage(u, f, consts, cell_k, exterior_k, interior_k, outflow_k, has_cell != 0, block, dofs, coords,
-                  order, neighbours, vertex_local, contiguous, minv_ref, inv_size, is_R, outflow_cell, outflow_slot)
+                  order, neighbours, vertex_local, contiguous, minv_ref, inv_size, is_R, outflow_cell, outflow_slot,
+                  work, iwork)
 
 
 class FusedRHS:
@@ -266,8 +270,10 @@ class FusedRHS:
                                                           self.is_R.astype(np.int32),
                                                           self.contiguous.astype(np.int32))]).astype(np.int32)
         self.floats = np.concatenate([a.ravel() for a in (self.coords, self.minv_ref, self.inv_size, self.consts)])
-        self.meta = (*self.kernels, int(self.has_cell), self.outflow_cell, self.outflow_slot, owned,
-                     len(self.dofs), len(self.consts))
+        self.meta = np.array([*self.kernels, int(self.has_cell), self.outflow_cell, self.outflow_slot, owned,
+                              len(self.dofs), len(self.consts)], dtype=np.int64)
+        self.work = np.zeros(9 * m + 2 * 6 + 1)
+        self.iwork = np.zeros(4, dtype=np.int32)
 
     @staticmethod
     def _chain(nodes, node_x, owned, length):
@@ -295,4 +301,4 @@ class FusedRHS:
     def __call__(self, u: np.ndarray, f: np.ndarray) -> float:
         """f ← M⁻¹ b(u) on the owned dofs (and Q(R(0)) in its slot); u holds the owned values, then
         the ghosts.  Returns the largest rate of R (−inf without cells)."""
-        return _packed_stage(u, f, self.ints, self.floats, self.meta, self.block)
+        return _packed_stage(u, f, self.ints, self.floats, self.meta, self.block, self.work, self.iwork)

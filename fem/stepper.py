@@ -397,10 +397,12 @@ class TimeStepper:
             F.getArray()[0] = q
 
     # -- post-step control ------------------------------------------------------------
-    def _reduce(self, values: np.ndarray, op=MPI.MAX) -> np.ndarray:
-        """Element-wise reduction over the ranks (one message; none on one rank)."""
+    def _reduce(self, values, op=MPI.MAX):
+        """Element-wise reduction of a sequence of numbers over the ranks (one message; on one
+        rank the values themselves, without building an array: this runs after every step)."""
         if self.comm.size == 1:
             return values
+        values = np.asarray(values, dtype=float)
         out = np.empty_like(values)
         self.comm.Allreduce(values, out, op=op)
         return out
@@ -429,14 +431,14 @@ class TimeStepper:
             _, _, where, _, R_local = self.scan(a)
         else:
             where, R_local = scanned
-        q, R_integral = self._reduce(np.array([self.disc.outflow_rate_local(a), R_local]), MPI.SUM)
+        q, R_integral = self._reduce((self.disc.outflow_rate_local(a), R_local), MPI.SUM)
         rec.t.append(t)
         rec.Q0.append(float(q))
         rec.R_integral.append(float(R_integral))
         if R_top > rec.R_max:
             local = self.R_x[where] if where >= 0 and a[self.disc.R_dofs[where]] == R_top else -np.inf
             rec.R_max, rec.t_R_max = R_top, t
-            rec.x_R_max = float(self._reduce(np.array([local]))[0])
+            rec.x_R_max = float(self._reduce((local,))[0])
         rec.R_min = min(rec.R_min, R_bottom)
 
     def _post_step(self, ts) -> None:
@@ -458,8 +460,8 @@ class TimeStepper:
                 self.outflow_offset += gone
         finite, R_top, where, R_bottom, R_local = self.scan(a)
         signum = float((self.stop_flag.signum if self.stop_flag else None) or 0)
-        local = np.array([signum, 0.0 if finite else 1.0, R_top, -R_bottom, self.R_rate])
-        signum, nonfinite, R_top, neg_bottom, rate = self._reduce(local)
+        signum, nonfinite, R_top, neg_bottom, rate = self._reduce(
+            (signum, 0.0 if finite else 1.0, R_top, -R_bottom, self.R_rate))
         R_bottom = -neg_bottom
         if signum:
             self.interrupted = int(signum)

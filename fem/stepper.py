@@ -24,7 +24,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, dead_zone, fused, scan
+from . import compat, dead_zone, fused, native, scan
 from .discretisation import R_FIELD, Discretisation
 from .errors import SolverError
 
@@ -247,6 +247,7 @@ class TimeStepper:
         self.n = disc.n_owned
         VR, to_W = disc.sub[R_FIELD]
         self.R_x = compat.dof_x(VR)[to_W < self.n]          # x of each owned R dof, as disc.R_dofs
+        self.native = None
         self.scan = scan.StateScan(disc.R_dofs, disc.weights[disc.R_dofs], SUBNORMAL)
         self.ts = PETSc.TS().create(comm=self.comm)
         self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
@@ -312,7 +313,11 @@ class TimeStepper:
                 opts.setValue("ts_ssp_type", "rks3")
             if not opts.hasName("ts_ssp_nstages"):
                 opts.setValue("ts_ssp_nstages", 4)
-        self.ts.setRHSFunction(self._rhs_fused if self.fused else self._rhs, self.F)
+        self.native = None
+        if self.fused and self.comm.size == 1:    # TS calls the compiled stage itself (fem.native)
+            self.native = native.NativeRHS(self.fused, self.ts, self.F, self.X.getLocalSize())
+        else:
+            self.ts.setRHSFunction(self._rhs_fused if self.fused else self._rhs, self.F)
 
     def _setup_implicit(self) -> None:
         disc = self.disc
@@ -448,6 +453,8 @@ class TimeStepper:
         t = ts.getTime()
         dt = t - self.t_prev                     # the step just taken (getTimeStep is the next one)
         self.t_prev = t
+        if self.native is not None:
+            self.R_rate = max(self.R_rate, self.native.take_rate())
         self.scan.flush(own)
         if self.dead_zone is not None:          # R ≡ 0 above the exact edge (collective)
             gone = self.dead_zone.apply(a, t, every_step=not self.scheme.explicit)

@@ -31,8 +31,9 @@ class Method:
 
 FE_METHODS = (
     Method("dg-p0-ssp", (100, 200, 400, 800, 1600, 3200), "dg", 0, "ssp", 0.9),
-    Method("dg-p1-ssp", (25, 50, 100, 200, 400, 800), "dg", 1, "ssp", 0.6),
-    Method("dg-p2-ssp", (12, 25, 50, 100, 200, 400), "dg", 2, "ssp", 0.3),
+    # the two fastest go one mesh further, so that their largest error to t_end reaches 1e-4
+    Method("dg-p1-ssp", (25, 50, 100, 200, 400, 800, 1600), "dg", 1, "ssp", 0.6),
+    Method("dg-p2-ssp", (12, 25, 50, 100, 200, 400, 800), "dg", 2, "ssp", 0.3),
     Method("dg-p1-cn", (25, 50, 100, 200, 400, 800), "dg", 1, "cn", 0.5),
     Method("supg-p1-cn", (25, 50, 100, 200, 400, 800), "supg", 1, "cn", 0.5),
     Method("supg-p2-cn", (12, 25, 50, 100, 200, 400), "supg", 2, "cn", 0.5),

@@ -45,6 +45,13 @@ def scan_R(a, R_dofs, R_weights):
 
 
 @numba.njit(cache=True)
+def flush_and_scan(a, n, tiny, R_dofs, R_weights):
+    """flush_subnormal(a[:n]), then scan_R(a): one call after a step."""
+    flush_subnormal(a[:n], tiny)
+    return scan_R(a, R_dofs, R_weights)
+
+
+@numba.njit(cache=True)
 def p2_lower_bound(R, i, j, k):
     """min over cells of min(a, b) + min(β, 0), β = m − (a + b)/2, for DG-P2 values R[:, (i, j, k)]
     = (end, end, midpoint): a lower bound of the parabola on each cell (+inf without cells)."""
@@ -70,3 +77,6 @@ class StateScan:
 
     def __call__(self, a: np.ndarray) -> tuple[bool, float, int, float, float]:
         return scan_R(a, self.R_dofs, self.R_weights)
+
+    def flush_and_scan(self, a: np.ndarray, n: int) -> tuple[bool, float, int, float, float]:
+        return flush_and_scan(a, n, self.tiny, self.R_dofs, self.R_weights)

@@ -248,6 +248,7 @@ class TimeStepper:
         VR, to_W = disc.sub[R_FIELD]
         self.R_x = compat.dof_x(VR)[to_W < self.n]          # x of each owned R dof, as disc.R_dofs
         self.native = None
+        self.cfl_limit = self.scheme.cfl_limit()
         self.scan = scan.StateScan(disc.R_dofs, disc.weights[disc.R_dofs], SUBNORMAL)
         self.ts = PETSc.TS().create(comm=self.comm)
         self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
@@ -419,14 +420,14 @@ class TimeStepper:
         top, neg_bottom = self._reduce(local)
         return float(top), float(-neg_bottom)
 
-    def _cfl_dt(self, R_top: float, rate: float) -> float:
+    def _cfl_dt(self, R_top: float, rate: float, v_top: float | None = None) -> float:
         """Δt = CFL · h_min / v, with v the speed expected at the end of the step: R may grow by
         r Δt during it, r = max(η v_uh, the largest ∂R/∂t of the last step's stages)
         (one fixed-point iteration of the predictor)."""
         c = self.scheme.cfl * self.disc.h_min
         rate = max(self.disc.growth_rate, rate)
         self.R_rate = 0.0
-        dt = c / self.disc.speed_bound(R_top)
+        dt = c / (self.disc.speed_bound(R_top) if v_top is None else v_top)
         return c / self.disc.speed_bound(R_top, dR=rate * dt)
 
     def _observe(self, t: float, a: np.ndarray, R_top: float, R_bottom: float, scanned=None) -> None:
@@ -455,8 +456,8 @@ class TimeStepper:
         self.t_prev = t
         if self.native is not None:
             self.R_rate = max(self.R_rate, self.native.take_rate())
-        self.scan.flush(own)
         if self.dead_zone is not None:          # R ≡ 0 above the exact edge (collective)
+            self.scan.flush(own)
             gone = self.dead_zone.apply(a, t, every_step=not self.scheme.explicit)
             if self.dead_zone.changed and not self.scheme.explicit:
                 ts.restartStep()                 # the state changed: no stale u̇ or history
@@ -465,7 +466,9 @@ class TimeStepper:
                     a[self.n] += gone
             elif gone and self.quadrature:
                 self.outflow_offset += gone
-        finite, R_top, where, R_bottom, R_local = self.scan(a)
+        # (without a dead zone, the flush and the scan are one call)
+        scanned = self.scan(a) if self.dead_zone is not None else self.scan.flush_and_scan(a, self.n)
+        finite, R_top, where, R_bottom, R_local = scanned
         signum = float((self.stop_flag.signum if self.stop_flag else None) or 0)
         signum, nonfinite, R_top, neg_bottom, rate = self._reduce(
             (signum, 0.0 if finite else 1.0, R_top, -R_bottom, self.R_rate))
@@ -490,8 +493,9 @@ class TimeStepper:
             if limited:
                 R_top, R_bottom = self._R_extremes(own)
                 scanned = None
-        cfl = dt * self.disc.speed_bound(R_top) / self.disc.h_min
-        limit = self.scheme.cfl_limit()
+        v_top = self.disc.speed_bound(R_top)
+        cfl = dt * v_top / self.disc.h_min
+        limit = self.cfl_limit
         if limit is not None and cfl > 2.0 * limit:
             self.failure = (f"explicit CFL {cfl:.3g} at step {ts.getStepNumber()}, t = {t:.6g}, dt = {dt:.3g} is more "
                             f"than twice the stability limit {limit:.3g} of {self.scheme.label} {self.scheme.ts}: "
@@ -506,7 +510,7 @@ class TimeStepper:
         self.record.cfl_max = max(self.record.cfl_max, cfl)
         self.record.dt.append(dt)
         self._observe(t, own, R_top, R_bottom, scanned)
-        self.dt_cfl = self._cfl_dt(R_top, rate)
+        self.dt_cfl = self._cfl_dt(R_top, rate, v_top)
         remaining = ts.getMaxTime() - t
         ts.setTimeStep(min(self.dt_cfl, remaining) if remaining > 0 else self.dt_cfl)
         if self.progress is not None:

@@ -198,7 +198,7 @@ class LinearFormAssembler:
         from dolfinx.cpp import fem as cpp_fem
 
         form = cpp_form(compiled)
-        if len(form.coefficients) != 1 or not _same_function(form.coefficients[0], u):
+        if len(form.coefficients) != 1 or not same_function(form.coefficients[0], u):
             raise ValueError("LinearFormAssembler needs a form whose only coefficient is u")
         self._cpp, self.form, self.u, self.b = cpp_fem, form, u, b
         saved = u.x.array.copy()
@@ -265,7 +265,7 @@ def geometry_nodes(mesh) -> tuple[np.ndarray, np.ndarray]:
     return g, np.ascontiguousarray(mesh.geometry.x, dtype=np.float64)
 
 
-def _same_function(cpp_coefficient, u) -> bool:
+def same_function(cpp_coefficient, u) -> bool:
     return cpp_coefficient is u._cpp_object
 
 

@@ -216,7 +216,7 @@ class FusedRHS:
 
     def __init__(self, disc: Discretisation, outflow_slot: int | None):
         form = compat.cpp_form(disc.rhs_form)
-        if len(form.coefficients) != 1 or not compat._same_function(form.coefficients[0], disc.u):
+        if len(form.coefficients) != 1 or not compat.same_function(form.coefficients[0], disc.u):
             raise ValueError("FusedRHS needs a right-hand side whose only coefficient is u")
         kernels = compat.integral_kernels(disc.rhs_form)
         if 1 not in kernels and 2 not in kernels:
@@ -229,6 +229,8 @@ class FusedRHS:
         nodes, x = compat.geometry_nodes(mesh)
         nodes = nodes[: len(self.dofs)]
         self.coords = np.ascontiguousarray(x[nodes].reshape(len(nodes), -1))           # (cells, 2·3)
+        if self.coords.shape[1] != 6:
+            raise ValueError("FusedRHS: expected 2 geometry nodes of 3 coordinates per cell")
         owned = disc.ncells
         self.order, self.neighbours, self.vertex_local, at_zero = self._chain(nodes, x[:, 0], owned, disc.cell.L)
         m = self.dofs.shape[1]
@@ -259,8 +261,6 @@ class FusedRHS:
             compat.integral_kernels(self.outflow_form)[1]))
         self.has_cell = 0 in kernels
         self.block = (0,) * m
-        if self.coords.shape[1] != 6:
-            raise ValueError("FusedRHS: expected 2 geometry nodes of 3 coordinates per cell")
         right = self.neighbours[:, 1]
         consecutive = np.all(np.diff(self.dofs, axis=1) == 1, axis=1)
         self.contiguous = ((right == np.arange(owned) + 1) & consecutive[:owned]

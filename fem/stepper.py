@@ -314,7 +314,6 @@ class TimeStepper:
                 opts.setValue("ts_ssp_type", "rks3")
             if not opts.hasName("ts_ssp_nstages"):
                 opts.setValue("ts_ssp_nstages", 4)
-        self.native = None
         if self.fused and self.comm.size == 1:    # TS calls the compiled stage itself (fem.native)
             self.native = native.NativeRHS(self.fused, self.ts, self.F, self.X.getLocalSize())
         else:

@@ -20,7 +20,9 @@ finite elements and for the baselines alike:
   PyClaw the solver, state and Fortran module).  A solve to t₁ shorter than 1 s is timed
   again, to t₁ only, up to ``repeat`` times in all, and the fastest is kept.
 * all methods run on uniform meshes of the scene's cell (the scene's grading and mesh file
-  are not used); the report runs on one process.
+  are not used), except the ``-amr`` ones: they adapt (`fem.adapt`) over a uniform base mesh,
+  ``cells`` is its size, ``dofs`` the mean over the steps, and their wall time includes the
+  regrids; the report runs on one process.
 
 Baselines (``benchmarks/``, not dependencies of fem): ``numpy-godunov``, ``numpy-muscl``
 and ``pyclaw-mc`` (optional, needs clawpack).  Outputs: ``work_precision.csv`` (a row per
@@ -99,6 +101,8 @@ def _fe_scene(scene: Scene, m: Method, cells: int, times: list[float]) -> Scene:
 
 
 def _fe_run(scene: Scene, m: Method, cells: int, times: list[float], comm):
+    if m.adapt_level is not None:
+        return _adaptive_run(scene, m, cells, times)
     from .run import run
 
     r = run(_fe_scene(scene, m, cells, times), out=None, progress=False, comm=comm)
@@ -113,6 +117,22 @@ def _fe_run(scene: Scene, m: Method, cells: int, times: list[float], comm):
         return dict(edges=edges, frames=frames, wall_at=s["solve_at"], steps_at=s["steps_at"],
                     jit=s["wall_s"]["jit"], dofs=s["dofs"], mass=s["measured"]["mass_balance"])
     return None
+
+
+def _adaptive_run(scene: Scene, m: Method, cells: int, times: list[float]):
+    """An adaptive run (fem.adaptive) on `cells` base cells: each frame on its own mesh."""
+    from .adapt import AdaptSpec
+    from .adaptive import AdaptiveRun
+
+    r = AdaptiveRun(_fe_scene(scene, m, cells, times), AdaptSpec(cells, max_level=m.adapt_level)).run(times)
+    edges = [f.edges for f in r.frames]
+    frames = []
+    for f in r.frames:
+        vx = np.stack([f.edges[:-1], f.edges[1:]], axis=1)
+        frames.append((diagnostics.fe_cell_averages(vx, f.node_x, f.R), diagnostics.fe_cell_averages(vx, f.node_x, f.h_tilde),
+                       float(f.R.max())))
+    return dict(edges=edges, frames=frames, wall_at=r.solve_at, steps_at=r.steps_at, jit=r.setup_s,
+                dofs=int(round(r.dofs_mean)), mass=r.mass_balance)
 
 
 # -- baselines --------------------------------------------------------------------------
@@ -144,7 +164,8 @@ def _baseline_run(measure: Measure, m: Method, cells: int, times: list[float]):
 
 # -- the ladder -------------------------------------------------------------------------
 def _row(measure: Measure, m: Method, cells: int, times: list[float], i1: int, res: dict) -> dict:
-    errs = [measure.errors(res["edges"], t, R, h) for t, (R, h, _) in zip(times, res["frames"])]
+    edges = res["edges"] if isinstance(res["edges"], list) else [res["edges"]] * len(times)   # adaptive: per frame
+    errs = [measure.errors(e, t, R, h) for e, t, (R, h, _) in zip(edges, times, res["frames"])]
     rel = relative_errors(errs, i1)
     R_max = measure.events["R_max"]
     row = {"scheme": m.name, "kind": "baseline" if m.baseline else "fe", "cells": cells, "dofs": res["dofs"],

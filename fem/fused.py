@@ -275,6 +275,52 @@ class FusedRHS:
         self.work = np.zeros(9 * m + 2 * 6 + 1)
         self.iwork = np.zeros(4, dtype=np.int32)
 
+    def reference_layout(self, disc: Discretisation) -> np.ndarray:
+        """The reference position r ∈ [0, 1] of each element dof (the cell's geometry node 0 at
+        r = 0), read off an owned cell; with `is_R`, the element layout `on_vertices` uses."""
+        to_field = np.full(len(disc.u.x.array), -1.0)
+        for i in disc.sub:
+            V, to_W = disc.sub[i]
+            to_field[to_W] = compat.dof_x(V)
+        x0, x1 = self.coords[0, 0], self.coords[0, 3]
+        return (to_field[self.dofs[0]] - x0) / (x1 - x0)
+
+    def on_vertices(self, vertices: np.ndarray, outflow: bool = True) -> "FusedRHS":
+        """The same stage (the same FFCx kernels) on another mesh of the cell, given by its
+        sorted vertices, in the canonical layout: cell c = [x_c, x_c+1] holds the dofs
+        c·m … c·m + m − 1 in element order, its geometry node 0 at x_c, and the outflow
+        entry (if any) follows the last cell.  Serial: no ghosts.  An adaptive mesh
+        (`fem.adapt`) builds one per regrid; the forms stay compiled once."""
+        x = np.asarray(vertices, dtype=float)
+        cells = len(x) - 1
+        if cells < 1 or not np.all(np.diff(x) > 0.0):
+            raise ValueError("FusedRHS.on_vertices: the vertices must increase")
+        m = self.dofs.shape[1]
+        new = object.__new__(FusedRHS)
+        new.template = self                       # keeps the forms (and so the kernels) alive
+        new.consts, new.minv_ref, new.is_R = self.consts, self.minv_ref, self.is_R
+        new.kernels, new.has_cell, new.block, new.outflow_form = self.kernels, self.has_cell, self.block, self.outflow_form
+        new.dofs = np.arange(cells * m, dtype=np.int32).reshape(cells, m)
+        new.coords = np.zeros((cells, 6))
+        new.coords[:, 0], new.coords[:, 3] = x[:-1], x[1:]
+        new.order = np.arange(cells, dtype=np.int32)
+        c = np.arange(cells, dtype=np.int32)
+        new.neighbours = np.stack([c - 1, np.where(c + 1 < cells, c + 1, -1)], axis=1).astype(np.int32)
+        new.vertex_local = np.tile(np.array([0, 1], dtype=np.int32), (cells, 1))
+        new.inv_size = 1.0 / np.diff(x)
+        new.outflow_cell = 0 if outflow else -1
+        new.outflow_slot = cells * m if outflow else -1
+        new.contiguous = new.neighbours[:, 1] >= 0
+        new.ints = np.concatenate([a.ravel() for a in (new.dofs, new.order, new.neighbours, new.vertex_local,
+                                                         new.is_R.astype(np.int32),
+                                                         new.contiguous.astype(np.int32))]).astype(np.int32)
+        new.floats = np.concatenate([a.ravel() for a in (new.coords, new.minv_ref, new.inv_size, new.consts)])
+        new.meta = np.array([*new.kernels, int(new.has_cell), new.outflow_cell, new.outflow_slot, cells, cells,
+                             len(new.consts)], dtype=np.int64)
+        new.work = np.zeros(9 * m + 2 * 6 + 1)
+        new.iwork = np.zeros(4, dtype=np.int32)
+        return new
+
     @staticmethod
     def _chain(nodes, node_x, owned, length):
         """The owned cells sorted by x, each cell's (left, right) neighbour among the local

@@ -1,8 +1,8 @@
 """The methods of the work-precision report and their default mesh ladders.
 
 A light module (no DOLFINx, no MPI): the command line lists these names in its help.
-Finite-element methods are named family-p<degree>-<ts>; the baselines (benchmarks/) by
-what they are.  Explicit CFL numbers are at 90% of the SSP bound for DG-P1 (2/3) and
+Finite-element methods are named family-p<degree>-<ts> (with -amr on an adaptive mesh,
+`fem.adapt`); the baselines (benchmarks/) by what they are.  Explicit CFL numbers are at 90% of the SSP bound for DG-P1 (2/3) and
 75% for DG-P2 (2/5): at 0.36 DG-P2 loses accuracy on fine meshes (measured).
 """
 from __future__ import annotations
@@ -23,6 +23,7 @@ class Method:
     degree: int | None = None
     ts: str | None = None
     cfl: float | None = None
+    adapt_level: int | None = None  # an adaptive mesh (fem.adapt) this deep over the base cells of the ladder
 
     @property
     def baseline(self) -> bool:
@@ -34,6 +35,8 @@ FE_METHODS = (
     # the two fastest go one mesh further, so that their largest error to t_end reaches 1e-4
     Method("dg-p1-ssp", (25, 50, 100, 200, 400, 800, 1600), "dg", 1, "ssp", 0.6),
     Method("dg-p2-ssp", (12, 25, 50, 100, 200, 400, 800), "dg", 2, "ssp", 0.3),
+    # adaptive: the ladder is of base cells, refined twice (×4) where the kink indicator flags
+    Method("dg-p1-ssp-amr", (25, 50, 100, 200), "dg", 1, "ssp", 0.6, adapt_level=2),
     Method("dg-p1-cn", (25, 50, 100, 200, 400, 800), "dg", 1, "cn", 0.5),
     Method("supg-p1-cn", (25, 50, 100, 200, 400, 800), "supg", 1, "cn", 0.5),
     Method("supg-p2-cn", (12, 25, 50, 100, 200, 400), "supg", 2, "cn", 0.5),

@@ -44,6 +44,10 @@ class LinearVelocity:
         """Characteristic speed v(R) = Q'(R)."""
         return self.gamma * (R + self.d)
 
+    def speed_law(self) -> tuple[float, float, float]:
+        """(c, δ, α) with v(R) = c (R + δ)^α (for compiled loops)."""
+        return self.gamma, self.d, 1.0
+
     def flux(self, R):
         """Downhill flux Q(R) = Γ(R²/2 + dR) (seed Eq. loss)."""
         return self.gamma * (0.5 * R * R + self.d * R)
@@ -59,6 +63,9 @@ class ConstantVelocity:
     def speed(self, R):
         return self.v0 + 0.0 * R
 
+    def speed_law(self) -> tuple[float, float, float]:
+        return self.v0, 1.0, 0.0
+
     def flux(self, R):
         return self.v0 * R
 
@@ -73,6 +80,9 @@ class PowerLawVelocity:
 
     def speed(self, R):
         return self.gamma * self.d ** (1.0 - self.alpha) * (R + self.d) ** self.alpha
+
+    def speed_law(self) -> tuple[float, float, float]:
+        return self.gamma * self.d ** (1.0 - self.alpha), self.d, self.alpha
 
     def flux(self, R):
         a1 = self.alpha + 1.0

@@ -130,6 +130,20 @@ def _petsc():
     return lib
 
 
+def set_ssp(ts, kind: str, stages: int) -> None:
+    """TSSSPSetType and TSSSPSetNumStages (petsc4py has neither): the same choice as the options
+    -ts_ssp_type and -ts_ssp_nstages, without a TSSetFromOptions per TS."""
+    from petsc4py import PETSc
+
+    lib = _petsc()
+    integer = ctypes.c_int64 if np.dtype(PETSc.IntType).itemsize == 8 else ctypes.c_int32
+    err = lib.TSSSPSetType(ctypes.c_void_p(ts.handle), ctypes.c_char_p(kind.encode()))
+    if kind in ("rks2", "rks3"):                 # rk104 has its fixed ten stages
+        err = err or lib.TSSSPSetNumStages(ctypes.c_void_p(ts.handle), integer(stages))
+    if err:
+        raise RuntimeError(f"TSSSPSetType/TSSSPSetNumStages failed with PETSc error {err}")
+
+
 class NativeRHS:
     """Registers a `fused.FusedRHS` as the C right-hand side of a (serial) TS."""
 

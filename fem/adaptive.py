@@ -59,6 +59,7 @@ class AdaptiveResult:
     setup_s: float = 0.0
     dofs_mean: float = 0.0                                   # dofs averaged over the steps
     dof_steps: int = 0
+    meshes: list = field(default_factory=list)              # (t, levels of the base cells) from each regrid on
 
 
 @numba.njit(cache=True)
@@ -214,6 +215,7 @@ class AdaptiveRun:
         U = self._initial(x)
         mass0 = self._integral(U, x)
         segment = _Segment(self, x, U, 0.0, 0, res)
+        res.meshes.append((0.0, levels.copy()))
         remaining = list(times)
         while remaining:
             goal = remaining[0]
@@ -234,6 +236,7 @@ class AdaptiveRun:
                 segment = _Segment(self, x_new, U, segment.t, segment.steps, res)
                 levels = new_levels
                 res.regrids += 1
+                res.meshes.append((segment.t, levels.copy()))
         segment.close()
         res.mass_balance = (self._integral(segment.U, segment.x) + segment.U[-1] - mass0) / mass0
         res.dofs_mean = res.dof_steps / max(segment.steps, 1)

@@ -9,14 +9,23 @@ sorted by x, so any number of ranks can read it back):
 * the per-step records (t, Q0, ∫R dx) and the running figures (R_max, R_min, ...);
 * every output frame written so far, so a restarted run rewrites a complete fields.xdmf;
 * the rows of the space–time record so far (fem.spacetime), which the restarted run continues;
-* the scene's physics, mesh and scheme, which a restart must match.
+* the scene's physics, mesh and scheme, which a restart must match: the mesh by a hash of
+  its vertices (a mesh file is matched by what it holds, not by its path);
+* a SHA-256 checksum of all of the above (every dataset and attribute), so that a torn or
+  bit-flipped file is refused with one line instead of restarting from a wrong state.
+
+The file is written beside its place under a temporary name, flushed to disk (fsync) and
+renamed into place: a run killed during the write leaves the previous checkpoint whole.
 
 `fem run SCENE --restart DIR` continues from DIR/checkpoint.h5 to the scene's last
-output time; the result equals an uninterrupted run to round-off (one-step methods).
+output time; the result equals an uninterrupted run to round-off.  A checkpoint that holds
+every output time (a run killed while it wrote its last outputs) writes them again.  Methods with a history
+(`WITH_HISTORY`: bdf, glle, alpha) are refused a restart, rather than restarted at a lower order.
 """
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -26,15 +35,49 @@ import numpy as np
 from .errors import SceneError
 
 NAME = "checkpoint.h5"
+# TS types whose steps use earlier steps (BDF's solutions, GL's and generalized-α's extra
+# stages or derivative): a checkpoint of the state alone cannot restart them
+WITH_HISTORY = ("bdf", "glle", "alpha")
 RECORD_LISTS = ("t", "Q0", "dt", "R_integral")
 DEVICE_COUNTERS = ("negative_means", "redistributed", "dead_zone_moved", "dead_zone_to_outflow")
 RECORD_SCALARS = ("R_max", "t_R_max", "x_R_max", "R_min", "cfl_max", "limited_cells")
 
 
-def scene_key(scene) -> str:
-    """What a restart must share with the run it continues."""
-    return json.dumps({k: dataclasses.asdict(getattr(scene, k)) for k in ("model", "cell", "mesh", "scheme")},
-                      sort_keys=True)
+def vertices_hash(vertices: np.ndarray) -> str:
+    """SHA-256 of the mesh vertices (float64, in order)."""
+    return hashlib.sha256(np.ascontiguousarray(vertices, dtype=np.float64).tobytes()).hexdigest()
+
+
+def scene_key(scene, mesh_hash: str) -> str:
+    """What a restart must share with the run it continues: model, cell and scheme, and the mesh
+    by the hash of its vertices (the mesh file's path left out)."""
+    key = {k: dataclasses.asdict(getattr(scene, k)) for k in ("model", "cell", "mesh", "scheme")}
+    key["mesh"].pop("file", None)
+    key["mesh_vertices_sha256"] = mesh_hash
+    return json.dumps(key, sort_keys=True)
+
+
+def checksum(h5) -> str:
+    """SHA-256 over every dataset (name, dtype, shape, bytes) and every attribute but the checksum,
+    in sorted order."""
+    digest = hashlib.sha256()
+
+    def attrs(name, obj):
+        for k in sorted(obj.attrs):
+            if k != "checksum":
+                digest.update(f"{name}@{k}={obj.attrs[k]!r}".encode())
+
+    attrs("/", h5)
+    names = []
+    h5.visit(names.append)
+    for name in sorted(names):
+        obj = h5[name]
+        attrs(name, obj)
+        if hasattr(obj, "dtype"):
+            data = np.ascontiguousarray(obj[()])
+            digest.update(f"{name}:{data.dtype.str}:{data.shape}".encode())
+            digest.update(data.tobytes())
+    return digest.hexdigest()
 
 
 def save(path: Path, scene, stepper, layouts, result, t: float, complete_frames: int) -> None:
@@ -46,17 +89,18 @@ def save(path: Path, scene, stepper, layouts, result, t: float, complete_frames:
     extra = stepper.device_counters()
     from .io import on_rank0
 
+    mesh_hash = layouts["R"].vertices_hash() if disc.mesh.comm.rank == 0 else None
     on_rank0(disc.mesh.comm, str(path), _write, Path(path), scene, stepper, fields, outflow, extra, result,
-             t, complete_frames)
+             t, complete_frames, mesh_hash)
 
 
-def _write(path, scene, stepper, fields, outflow, extra, result, t, complete_frames) -> None:
+def _write(path, scene, stepper, fields, outflow, extra, result, t, complete_frames, mesh_hash) -> None:
     import h5py
 
     tmp = Path(path).with_suffix(".h5.tmp")
     with h5py.File(tmp, "w") as h5:
         h5.attrs.update(t=t, step=stepper.steps, dt_cfl=stepper.dt_cfl, outflow=outflow,
-                        scene=scene_key(scene), frames=complete_frames, **extra)
+                        scene=scene_key(scene, mesh_hash), frames=complete_frames, **extra)
         for n, v in fields.items():
             h5[f"state/{n}"] = v
         for k in RECORD_LISTS:
@@ -72,7 +116,16 @@ def _write(path, scene, stepper, fields, outflow, extra, result, t, complete_fra
             for k, v in rows.items():
                 h5[f"spacetime/{k}"] = v
             h5["spacetime"].attrs.update(result.spacetime.checkpoint_attrs())
+        h5.flush()
+        h5.attrs["checksum"] = checksum(h5)
+    with open(tmp, "rb+") as fh:                 # on disk before it takes the checkpoint's name
+        os.fsync(fh.fileno())
     os.replace(tmp, path)
+    directory = os.open(Path(path).parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)
+    finally:
+        os.close(directory)
 
 
 def _check_spacetime(rows: dict) -> None:
@@ -89,10 +142,23 @@ def _check_spacetime(rows: dict) -> None:
             raise KeyError(f"spacetime/{key} has shape {rows[key].shape}, not {(len(t), len(edges) - 1)}")
 
 
+def valid_time(path: Path) -> float | None:
+    """The time of a readable checkpoint whose checksum matches, else None."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as h5:
+            if h5.attrs.get("checksum") == checksum(h5):
+                return float(h5.attrs["t"])
+    except (OSError, KeyError, ValueError, TypeError):
+        pass
+    return None
+
+
 class Checkpoint:
     """A checkpoint read back on every rank."""
 
-    def __init__(self, folder: Path, scene):
+    def __init__(self, folder: Path, scene, mesh_hash: str | None = None):
         import h5py
 
         path = Path(folder) / NAME
@@ -100,6 +166,12 @@ class Checkpoint:
             raise SceneError(f"no checkpoint to restart from: {str(path)!r} does not exist")
         try:
             with h5py.File(path, "r") as h5:
+                stored = h5.attrs.get("checksum")
+                if stored is None:
+                    raise KeyError("checksum")
+                if checksum(h5) != stored:
+                    raise SceneError(f"checkpoint {str(path)!r} is corrupt: its checksum does not match its "
+                                     "contents (a torn or damaged file); restart from another checkpoint or from t = 0")
                 self.attrs = dict(h5.attrs)
                 self.state = {n: np.asarray(h5[f"state/{n}"]) for n in h5["state"]}
                 self.record = {k: list(np.asarray(h5[f"record/{k}"])) for k in RECORD_LISTS}
@@ -115,19 +187,29 @@ class Checkpoint:
             for key in ("scene", "t", "step", "dt_cfl", "outflow"):
                 if key not in self.attrs:
                     raise KeyError(key)
-        except (OSError, KeyError) as exc:
+        except (OSError, KeyError, ValueError, TypeError) as exc:
             raise SceneError(f"checkpoint {str(path)!r} is unreadable ({exc})") from None
-        if self.attrs["scene"] != scene_key(scene):
+        self.path = path
+        self.t = float(self.attrs["t"])
+        self.frame_times = list(self.frame_times)
+        if mesh_hash is not None:
+            self.check_scene(scene, mesh_hash)
+
+    def check_scene(self, scene, mesh_hash: str) -> None:
+        """The scene (and the mesh it builds) is the one that wrote the checkpoint."""
+        path = self.path
+        if self.attrs["scene"] != scene_key(scene, mesh_hash):
             raise SceneError(f"checkpoint {str(path)!r} was written by a different model, cell, mesh or "
                              "scheme; restart with the scene that wrote it")
         times = scene.output_times()
         done = len(self.frame_times)
         self.t = float(self.attrs["t"])
-        if len(times) <= done:
-            raise SceneError(f"the checkpoint already holds all {done} output times of the scene; nothing to continue")
+        if len(times) < done:
+            raise SceneError(f"the checkpoint holds {done} output times, more than the scene's {len(times)}: "
+                             "nothing to continue")
         if not np.allclose(times[:done], self.frame_times, rtol=1e-14, atol=0.0):
             raise SceneError("the scene's output times up to the checkpoint differ from the run's")
-        if times[done] < self.t * (1 - 1e-14):
+        if done < len(times) and times[done] < self.t * (1 - 1e-14):
             raise SceneError(f"the scene's output time {times[done]:.6g} lies before the checkpoint "
                              f"(t = {self.t:.6g}); add no output times before it")
 

@@ -66,6 +66,12 @@ class CanonicalLayout:
         left = self.comm.bcast(left, root=0)
         self.canonical_index = np.searchsorted(left, self.vertex_x[:, 0])
 
+    def vertices_hash(self) -> str:
+        """The checkpoint's hash of the mesh: its sorted vertices (rank 0)."""
+        from .checkpoint import vertices_hash
+
+        return vertices_hash(np.concatenate([self.vertex_x_all[:, 0], self.vertex_x_all[-1:, 1]]))
+
     def gather(self, full_array: np.ndarray) -> np.ndarray | None:
         """(ncells_global, k) nodal values sorted by x on rank 0; None elsewhere."""
         g = self.comm.gather(full_array[self.cell_W], root=0)
@@ -172,27 +178,99 @@ class OutputFolder:
     An existing target is refused unless overwrite=True, and even then it is only
     replaced once the new run has finished: a failed run loses nothing.
     Only rank 0 touches the file system; the path is broadcast.
+
+    **One run per target.**  Rank 0 holds an exclusive lock (`flock`) on `.NAME.lock` beside
+    the target for the folder's life; the kernel drops it when the process dies, even by
+    kill -9 (the file then stays, unlocked, and the next run takes it).  A second run on
+    the same target gets a clear error.
+    **Stale folders.**  With the lock held, any `.NAME.tmp-*` beside the target was left by a
+    run that died.  One with a valid checkpoint is kept, and the run says in one line how to
+    continue it; one without is removed, and the run says that too.
     """
 
-    def __init__(self, target: Path, comm, overwrite: bool = False):
+    def __init__(self, target: Path, comm, overwrite: bool = False, restarting: Path | None = None):
         from .errors import SceneError
 
         self.target, self.comm, self.overwrite = Path(target), comm, overwrite
+        self.restarting = Path(restarting).resolve() if restarting is not None else None
+        self.lock = None
+        self.stale: list[Path] = []                 # stale folders with a valid checkpoint (rank 0)
         err, tmp = None, None
         if comm.rank == 0:
-            if self.target.exists() and not overwrite:
-                err = f"output folder {str(self.target)!r} exists; pass --overwrite to replace it"
-            else:
-                try:
+            try:
+                if self.target.exists() and not overwrite:
+                    err = f"output folder {str(self.target)!r} exists; pass --overwrite to replace it"
+                else:
                     self.target.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=self.target.parent)
-                except OSError as exc:
-                    err = f"cannot create the output folder beside {str(self.target)!r}: {exc.strerror}"
+                    err = self._lock()
+                    if err is None:
+                        self._stale_folders()
+                        tmp = tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=self.target.parent)
+            except OSError as exc:
+                err = f"cannot create the output folder beside {str(self.target)!r}: {exc.strerror or exc}"
+            if err:
+                self._unlock()
         err, tmp = comm.bcast((err, tmp), root=0)
         if err:
             raise SceneError(err)
         self.path = Path(tmp)
         self.committed = False
+
+    def _lock(self) -> str | None:
+        """Take the target's lock (rank 0); an error message if another live run holds it.  The lock
+        file is removed on release; a lock taken on a file that was removed meanwhile is retried."""
+        import fcntl
+
+        path = self.target.parent / f".{self.target.name}.lock"
+        while True:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 64).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                return (f"another run (pid {holder}) is writing to {str(self.target)!r}; wait for it to "
+                        "finish, or choose another --out")
+            try:
+                same = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)                             # the holder removed it as we opened it: again
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.lock, self.lock_path = fd, path
+        return None
+
+    def _unlock(self) -> None:
+        if self.lock is not None:
+            try:
+                os.unlink(self.lock_path)            # first remove, then release (see _lock)
+            except FileNotFoundError:
+                pass
+            os.close(self.lock)                      # closing the file drops the flock
+            self.lock = None
+
+    def _stale_folders(self) -> None:
+        """Report (and keep) or remove what dead runs left beside the target (rank 0, lock held)."""
+        import logging
+
+        from .checkpoint import NAME, valid_time
+
+        log = logging.getLogger(__name__)
+        for old in sorted(self.target.parent.glob(f".{self.target.name}.tmp-*")):
+            if old.resolve() == self.restarting:     # the folder this run continues
+                self.stale.append(old)
+                continue
+            t = valid_time(old / NAME)
+            if t is None:
+                shutil.rmtree(old, ignore_errors=True)
+                log.warning("removed %s, left by a run on %s that died, without a valid checkpoint", old, self.target)
+            else:
+                self.stale.append(old)
+                log.warning("a run on %s died and left a valid checkpoint at t = %.6g in %s: continue it with "
+                            "--restart %s (same scene and --out)", self.target, t, old, old)
 
     def target_exists(self) -> bool:
         return self.comm.bcast(self.target.exists() if self.comm.rank == 0 else None, root=0)
@@ -208,11 +286,18 @@ class OutputFolder:
             self.path.rename(target)
             if old is not None:
                 shutil.rmtree(old)
+            self._unlock()
         self.comm.barrier()
         self.committed = True
         return target
 
+    def drop_stale(self, folder: Path) -> None:
+        """After a run restarted from a stale folder of this target has committed: remove it."""
+        if self.comm.rank == 0 and any(Path(folder).resolve() == s.resolve() for s in self.stale):
+            shutil.rmtree(folder, ignore_errors=True)
+
     def discard(self) -> None:
         if self.comm.rank == 0:
             shutil.rmtree(self.path, ignore_errors=True)
+            self._unlock()
         self.comm.barrier()

@@ -120,6 +120,10 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
     cell = scene.open_cell()
     events = analytic.events(cell) if cell.model.saturated else None
     times = scene.output_times()
+    if restart is not None and scene.scheme.ts in checkpoint.WITH_HISTORY:
+        raise SceneError(f"scheme.ts = {scene.scheme.ts!r} carries the history of earlier steps, which a "
+                         "checkpoint does not hold: a restart would silently drop its order; rerun from t = 0, "
+                         "or use a one-step method (cn, beuler, theta, ssp)")
     ckpt = checkpoint.Checkpoint(Path(restart), scene) if restart is not None else None
     flag = StopFlag()
     with _stop_on_signals(flag):
@@ -128,7 +132,7 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
 
 def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times,
          companion=False):
-    folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
+    folder = io.OutputFolder(Path(out), comm, overwrite, restart) if out is not None else None
     writer = None
     try:
         log.info("%s: %s, ts %s, CFL %g, to t = %g (%d output times)%s", scene.name, scene.scheme.label,
@@ -157,6 +161,8 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
             stepper.progress = _each_step(result.spacetime.after_step, bar)
         done = 0
         if ckpt is not None:
+            mesh_hash = comm.bcast(layouts["R"].vertices_hash() if comm.rank == 0 else None, root=0)
+            ckpt.check_scene(scene, mesh_hash)
             ckpt.restore(stepper, layouts, result)
             done = len(ckpt.frame_times)
             if writer is not None:
@@ -237,6 +243,8 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
                 suffix = ".failed" if isinstance(stop, SolverError) else ".interrupted"
                 target = folder.target.with_name(folder.target.name + suffix)
             result.out_dir = folder.commit(target)
+            if restart is not None and stop is None:
+                folder.drop_stale(Path(restart))     # its progress is now in --out
         if isinstance(stop, SolverError):
             where = f"; the output so far is in {result.out_dir} (summary.json: complete = false)" \
                 if result.out_dir else ""

@@ -1,0 +1,206 @@
+"""Failures without warning: kill -9 (stale folders, the lock, resuming), torn and damaged
+checkpoints, a mesh file changed under a checkpoint, and restarts of methods with a history."""
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from fem import checkpoint
+from fem.fields import read_fields
+from conftest import OPEN_CELL, REPO, cli_env, run_cli
+
+# a run of about 8 s (4 s of start-up) with a checkpoint at each of 30 output times
+LONG = ["--quiet", "--set", "mesh.cells=400",
+        "--set", "output.times=[" + ", ".join(f'"{k / 30:.4f}*t_end"' for k in range(1, 31)) + "]"]
+SHORT = ["--quiet", "--set", "mesh.cells=100", "--set", 'output.times=["0.5*t1", "t1", "t2"]']
+
+
+def _start(out, *extra):
+    cmd = [sys.executable, "-m", "fem", "run", str(OPEN_CELL), *LONG, "--out", str(out), *extra]
+    return subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _digest(folder) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(p.name.encode() + p.read_bytes())
+    return h.hexdigest()
+
+
+def _stale(out):
+    return sorted(out.parent.glob(f".{out.name}.tmp-*"))
+
+
+def test_kill_9_at_random_moments_loses_nothing_and_resumes_bitwise(tmp_path):
+    """SIGKILL at 10 moments (4 of them while a checkpoint is being written): the old results in
+    --out are untouched; the dead run's folder is found; resuming from it (or, without a valid
+    checkpoint, running again) gives the uninterrupted fields bitwise (explicit DG)."""
+    out = tmp_path / "R"
+    ref = run_cli("run", OPEN_CELL, *LONG, "--out", out)
+    assert ref.returncode == 0, ref.stderr
+    reference, digest = read_fields(out), _digest(out)
+    rng = np.random.default_rng(12)
+    moments = [("checkpoint", None)] * 4 + [("random", float(d)) for d in rng.uniform(3.0, 7.5, 6)]
+    killed_mid_write = 0
+    for kind, delay in moments:
+        proc = _start(out, "--overwrite")
+        deadline = time.time() + 60
+        if kind == "checkpoint":                 # the moment the next checkpoint is being written
+            while time.time() < deadline and proc.poll() is None and not list(
+                    tmp_path.glob(".R.tmp-*/checkpoint.h5.tmp")):
+                time.sleep(0.0005)
+        else:
+            time.sleep(delay)
+        if proc.poll() is not None:              # finished before the kill: nothing to test this time
+            proc.communicate()
+            continue
+        killed_mid_write += bool(list(tmp_path.glob(".R.tmp-*/checkpoint.h5.tmp")))
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=60)
+        assert _digest(out) == digest            # the old results are intact
+        stale = _stale(out)
+        assert len(stale) <= 1
+        t = checkpoint.valid_time(stale[0] / checkpoint.NAME) if stale else None
+        if not stale:                            # killed before it made its folder: run it again
+            again = run_cli("run", OPEN_CELL, *LONG, "--out", out, "--overwrite")
+            assert again.returncode == 0, again.stderr
+        elif t is None:
+            again = run_cli("run", OPEN_CELL, *LONG, "--out", out, "--overwrite")
+            assert again.returncode == 0 and "without a valid checkpoint" in again.stderr, again.stderr
+        else:
+            again = run_cli("run", OPEN_CELL, *LONG, "--out", out, "--overwrite", "--restart", stale[0])
+            assert again.returncode == 0, again.stderr
+            assert "died" not in again.stderr    # the folder it continues is not reported as stale
+        assert _stale(out) == []                 # continued or removed: nothing is left behind
+        resumed = read_fields(out)
+        assert resumed["times"] == reference["times"]
+        for name in ("R", "h_tilde"):
+            for u, v in zip(reference[name], resumed[name]):
+                assert np.array_equal(u, v), name
+        digest = _digest(out)
+    assert killed_mid_write >= 1
+
+
+def test_a_stale_folder_with_a_checkpoint_is_reported_and_kept(tmp_path):
+    """The next run on --out says in one line how to continue the dead run, and keeps its folder."""
+    out = tmp_path / "R"
+    proc = _start(out)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(tmp_path.glob(".R.tmp-*/checkpoint.h5")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    stale = _stale(out)
+    assert len(stale) == 1 and checkpoint.valid_time(stale[0] / checkpoint.NAME) is not None
+    nxt = run_cli("run", OPEN_CELL, *SHORT, "--out", out)
+    assert nxt.returncode == 0, nxt.stderr
+    lines = [ln for ln in nxt.stderr.splitlines() if "died" in ln]
+    assert len(lines) == 1 and f"--restart {stale[0]}" in lines[0]
+    assert _stale(out) == stale
+
+
+def test_two_runs_on_one_folder_are_refused_and_the_lock_dies_with_its_process(tmp_path):
+    out = tmp_path / "R"
+    first = _start(out)
+    deadline = time.time() + 60
+    while time.time() < deadline and not _stale(out):
+        time.sleep(0.05)
+    second = run_cli("run", OPEN_CELL, *SHORT, "--out", out, "--overwrite")
+    assert second.returncode == 2 and f"another run (pid {first.pid}) is writing to" in second.stderr
+    assert "Traceback" not in second.stderr
+    first.send_signal(signal.SIGKILL)
+    first.communicate(timeout=60)
+    third = run_cli("run", OPEN_CELL, *SHORT, "--out", out, "--overwrite")
+    assert third.returncode == 0, third.stderr
+
+
+def _checkpoint(tmp_path, *extra):
+    half = tmp_path / "half"
+    r = run_cli("run", OPEN_CELL, "--quiet", "--set", "mesh.cells=100", "--set", 'output.times=["0.5*t1"]',
+                *extra, "--out", half)
+    assert r.returncode == 0, r.stderr
+    return half
+
+
+def _restart(tmp_path, half, *extra):
+    return run_cli("run", OPEN_CELL, *SHORT, *extra, "--out", tmp_path / "rest", "--restart", half)
+
+
+def _one_error_line(r, text):
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("fem: error:")]
+    assert r.returncode == 2 and len(lines) == 1 and text in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_a_truncated_checkpoint_is_refused(tmp_path):
+    half = _checkpoint(tmp_path)
+    path = half / checkpoint.NAME
+    with open(path, "rb+") as fh:
+        fh.truncate(os.path.getsize(path) // 2)
+    _one_error_line(_restart(tmp_path, half), "checkpoint")
+    assert not (tmp_path / "rest").exists()
+
+
+@pytest.mark.parametrize("dataset", ["state/R", "state/h_tilde", "record/Q0"])
+def test_a_bit_flip_in_a_checkpoint_is_refused(tmp_path, dataset):
+    import h5py
+
+    half = _checkpoint(tmp_path)
+    path = half / checkpoint.NAME
+    with h5py.File(path, "r") as h5:
+        offset = h5[dataset].id.get_offset()
+        size = h5[dataset].id.get_storage_size()
+    assert offset is not None and size > 0
+    with open(path, "rb+") as fh:
+        fh.seek(offset + size // 2)
+        byte = fh.read(1)
+        fh.seek(offset + size // 2)
+        fh.write(bytes([byte[0] ^ 0x10]))
+    _one_error_line(_restart(tmp_path, half), "is corrupt: its checksum does not match")
+
+
+def test_a_mesh_file_changed_under_its_checkpoint_is_refused(tmp_path):
+    """The restart key holds a hash of the vertices, not the mesh file's path."""
+    import meshio
+
+    mesh = tmp_path / "cell.xdmf"
+    x = np.linspace(0.0, 1000.0, 101)
+    cells = [("line", np.stack([np.arange(100), np.arange(1, 101)], axis=1))]
+    meshio.write(mesh, meshio.Mesh(np.stack([x, 0 * x], axis=1), cells))
+    half = _checkpoint(tmp_path, "--set", f'mesh.file="{mesh}"')
+    same = _restart(tmp_path, half, "--set", f'mesh.file="{mesh}"')
+    assert same.returncode == 0, same.stderr
+    y = x.copy()
+    y[50] += 1.0                                    # one vertex moved, same file, same path
+    meshio.write(mesh, meshio.Mesh(np.stack([y, 0 * y], axis=1), cells))
+    moved = run_cli("run", OPEN_CELL, *SHORT, "--set", f'mesh.file="{mesh}"', "--out", tmp_path / "rest2",
+                    "--restart", half)
+    _one_error_line(moved, "different model, cell, mesh or scheme")
+
+
+@pytest.mark.parametrize("ts", ["bdf"])
+def test_a_method_with_a_history_is_refused_a_restart(tmp_path, ts):
+    opts = ["--set", 'scheme.family="supg"', "--set", f'scheme.ts="{ts}"']
+    half = _checkpoint(tmp_path, *opts)
+    _one_error_line(_restart(tmp_path, half, *opts), "carries the history of earlier steps")
+
+
+def test_a_complete_checkpoint_writes_its_outputs_again(tmp_path):
+    """A run killed while writing its last outputs has a checkpoint with every output time:
+    restarting from it finishes the run, with the same fields."""
+    done = tmp_path / "done"
+    assert run_cli("run", OPEN_CELL, *SHORT, "--out", done).returncode == 0
+    again = run_cli("run", OPEN_CELL, *SHORT, "--out", tmp_path / "again", "--restart", done)
+    assert again.returncode == 0, again.stderr
+    a, b = read_fields(done), read_fields(tmp_path / "again")
+    assert a["times"] == b["times"]
+    for name in ("R", "h_tilde"):
+        assert all(np.array_equal(u, v) for u, v in zip(a[name], b[name]))

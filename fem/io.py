@@ -172,6 +172,23 @@ def write_json(path: Path, data) -> None:
     path.write_text(json.dumps(_finite(data), indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux renameat2 with RENAME_EXCHANGE); False if not supported."""
+    import ctypes
+    import errno
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if not hasattr(libc, "renameat2"):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    if libc.renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
 class OutputFolder:
     """Writes into a temporary folder beside `target`; renames it into place on success.
 
@@ -183,8 +200,10 @@ class OutputFolder:
     the target for the folder's life; the kernel drops it when the process dies, even by
     kill -9 (the file then stays, unlocked, and the next run takes it).  A second run on
     the same target gets a clear error.
+    **The swap.**  A finished folder replaces the target in one atomic exchange of the two
+    names, so the target always holds complete results, old or new.
     **Stale folders.**  With the lock held, any `.NAME.tmp-*` beside the target was left by a
-    run that died.  One with a valid checkpoint is kept, and the run says in one line how to
+    run that died (and a `.NAME.old-*`, by one that died just after its swap: removed).  One with a valid checkpoint is kept, and the run says in one line how to
     continue it; one without is removed, and the run says that too.
     """
 
@@ -259,6 +278,9 @@ class OutputFolder:
         from .checkpoint import NAME, valid_time
 
         log = logging.getLogger(__name__)
+        for old in sorted(self.target.parent.glob(f".{self.target.name}.old-*")):
+            shutil.rmtree(old, ignore_errors=True)
+            log.warning("removed %s: the results that a finished run on %s replaced", old, self.target)
         for old in sorted(self.target.parent.glob(f".{self.target.name}.tmp-*")):
             if old.resolve() == self.restarting:     # the folder this run continues
                 self.stale.append(old)
@@ -279,13 +301,18 @@ class OutputFolder:
         """Rename the finished folder to target (default: the requested one), replacing it."""
         target = Path(target or self.target)
         if self.comm.rank == 0:
-            old = None
             if target.exists():
+                # swap the two folders in one step (renameat2 RENAME_EXCHANGE): at every moment
+                # the target holds either the old results or the new ones
                 old = target.with_name(f".{target.name}.old-{os.getpid()}")
-                target.rename(old)
-            self.path.rename(target)
-            if old is not None:
+                if _exchange(self.path, target):
+                    self.path.rename(old)
+                else:                                # a file system without the exchange
+                    target.rename(old)
+                    self.path.rename(target)
                 shutil.rmtree(old)
+            else:
+                self.path.rename(target)
             self._unlock()
         self.comm.barrier()
         self.committed = True

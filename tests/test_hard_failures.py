@@ -3,6 +3,7 @@ checkpoints, a mesh file changed under a checkpoint, and restarts of methods wit
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -40,8 +41,8 @@ def _stale(out):
 
 
 def test_kill_9_at_random_moments_loses_nothing_and_resumes_bitwise(tmp_path):
-    """SIGKILL at 10 moments (4 of them while a checkpoint is being written): the old results in
-    --out are untouched; the dead run's folder is found; resuming from it (or, without a valid
+    """SIGKILL at 10 moments (4 of them while a checkpoint is being written): --out holds the old
+    results untouched (or, killed after its swap, the new complete ones); the dead run's folder is found; resuming from it (or, without a valid
     checkpoint, running again) gives the uninterrupted fields bitwise (explicit DG)."""
     out = tmp_path / "R"
     ref = run_cli("run", OPEN_CELL, *LONG, "--out", out)
@@ -65,7 +66,9 @@ def test_kill_9_at_random_moments_loses_nothing_and_resumes_bitwise(tmp_path):
         killed_mid_write += bool(list(tmp_path.glob(".R.tmp-*/checkpoint.h5.tmp")))
         proc.send_signal(signal.SIGKILL)
         proc.communicate(timeout=60)
-        assert _digest(out) == digest            # the old results are intact
+        if _digest(out) != digest:               # killed after its swap into place: the new, complete run
+            assert json.loads((out / "summary.json").read_text())["complete"] is True
+            _assert_fields(reference, read_fields(out))
         stale = _stale(out)
         assert len(stale) <= 1
         t = checkpoint.valid_time(stale[0] / checkpoint.NAME) if stale else None
@@ -80,13 +83,16 @@ def test_kill_9_at_random_moments_loses_nothing_and_resumes_bitwise(tmp_path):
             assert again.returncode == 0, again.stderr
             assert "died" not in again.stderr    # the folder it continues is not reported as stale
         assert _stale(out) == []                 # continued or removed: nothing is left behind
-        resumed = read_fields(out)
-        assert resumed["times"] == reference["times"]
-        for name in ("R", "h_tilde"):
-            for u, v in zip(reference[name], resumed[name]):
-                assert np.array_equal(u, v), name
+        _assert_fields(reference, read_fields(out))
         digest = _digest(out)
     assert killed_mid_write >= 1
+
+
+def _assert_fields(reference, fields):
+    assert fields["times"] == reference["times"]
+    for name in ("R", "h_tilde"):
+        for u, v in zip(reference[name], fields[name]):
+            assert np.array_equal(u, v), name
 
 
 def test_a_stale_folder_with_a_checkpoint_is_reported_and_kept(tmp_path):

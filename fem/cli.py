@@ -178,6 +178,10 @@ def _run(args) -> int:
     return 0
 
 
+def _g(v) -> str:
+    return "–" if v is None else format(v, ".6g")
+
+
 def format_table(s: dict) -> str:
     """The table of finite-element against analytic values that `fem run` prints."""
     a, m = s.get("analytic"), s["measured"]
@@ -188,10 +192,11 @@ def format_table(s: dict) -> str:
              f"{'quantity':<24}{'exact':>14}{'FE':>14}{'rel. diff':>12}"]
     if a:
         for name, fe, ref in (("R_max", m["R_max"], a["R_max"]), ("t_Qmax ~ t_exit", m["t_Qmax"], a["t_exit"])):
-            lines.append(f"{name:<24}{ref:>14.6g}{fe:>14.6g}{(fe - ref) / ref:>12.2e}")
+            diff = f"{(fe - ref) / ref:>12.2e}" if fe is not None and ref != 0 else f"{'–':>12}"
+            lines.append(f"{name:<24}{ref:>14.6g}{_g(fe):>14}{diff}")
     else:
         lines.append(f"{'R_max (at t, x)':<24}{'-':>14}{m['R_max']:>14.6g}   t = {m['t_R_max']:.5g}, x = {m['x_R_max']:.5g}")
-        lines.append(f"{'t_Qmax':<24}{'-':>14}{m['t_Qmax']:>14.6g}")
+        lines.append(f"{'t_Qmax':<24}{'-':>14}{_g(m['t_Qmax']):>14}")
     lines.append(f"{'mass balance':<24}{'0':>14}{m['mass_balance']:>14.3e}")
     lines.append(f"{'min R':<24}{'≥ 0':>14}{m['R_min']:>14.3e}")
     if s["errors"]:

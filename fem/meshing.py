@@ -27,7 +27,9 @@ def graded_vertices(L: float, cells: int, grading: float = 1.0, refine_at: str =
     if refine_at == "top":
         sizes = sizes[::-1]
     x = np.concatenate([[0.0], np.cumsum(sizes)])
-    return x * (L / x[-1])
+    x = x * (L / x[-1])
+    x[-1] = L                              # exactly: x[-1]·(L/x[-1]) may round off L
+    return x
 
 
 def read_vertices(path: Path, L: float) -> np.ndarray:
@@ -52,6 +54,11 @@ def read_vertices(path: Path, L: float) -> np.ndarray:
     if pts.ndim != 2 or np.any(np.abs(pts[:, 1:]) > 0):
         raise SceneError(f"mesh file {str(path)!r} is not a 1-D mesh on the x axis")
     x = pts[:, 0]
+    if cells.ndim != 2 or cells.shape[1] != 2 or cells.size == 0 or cells.min() < 0 or cells.max() >= len(x):
+        raise SceneError(f"mesh file {str(path)!r} has line cells that name no vertex of the file "
+                         f"(indices must lie in 0…{len(x) - 1})")
+    if not np.all(np.isfinite(x)):
+        raise SceneError(f"mesh file {str(path)!r} has a non-finite vertex coordinate")
     used = np.unique(cells)
     xs = np.sort(x[used])
     if len(xs) != len(cells) + 1 or np.any(np.diff(xs) <= 0):

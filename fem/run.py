@@ -145,6 +145,7 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
         disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer, R_in=scene.cell.R_in)
         disc.set_initial(scene.cell.R0_function())
         _check_initial_layer(scene, disc, comm)
+        _check_step_budget(scene, disc, times)
         checks = _checks_resolution(scene) and not companion
         edge = (dead_zone.initial_edge(disc, disc.u.x.array[: disc.n_owned])
                 if checks and dead_zone.applies(cell.model, scene.cell.R_in) else None)
@@ -270,6 +271,19 @@ def _check_initial_layer(scene, disc, comm) -> None:
     if found:
         raise SceneError(f"cell.R0 = {scene.cell.R0!r} gives R = {found[0]} at a mesh node; R(x, 0) must be "
                          "finite and ≥ 0")
+
+
+def _check_step_budget(scene, disc, times) -> None:
+    """The last output time is reachable: Δt ≤ CFL · h_min / max(E, v(0)) at every step (the speed
+    only grows with R), so the run needs at least t_last / that many steps; refuse more than the
+    stepper's limit rather than run for ever (the same on every rank)."""
+    from .stepper import MAX_STEPS
+
+    fewest = times[-1] * disc.speed_bound(0.0) / (scene.scheme.cfl * disc.h_min)
+    if not fewest <= MAX_STEPS:
+        raise SceneError(f"the last output time t = {times[-1]:.6g} needs at least {fewest:.3g} steps "
+                         f"(Δt ≤ CFL·h_min/v = {scene.scheme.cfl * disc.h_min / disc.speed_bound(0.0):.3g} on this "
+                         f"mesh), more than the {MAX_STEPS:.0e} a run may take; choose earlier output times")
 
 
 def _checks_resolution(scene) -> bool:

@@ -88,8 +88,12 @@ def scene_of(case: Case):
     return scene.from_dict(data, name=case.name, base_dir=str(BASE.parent))
 
 
-def run_case(case: Case, progress: bool = True) -> dict:
+def run_case(case: Case, progress: bool = True, comm=None) -> dict:
+    from mpi4py import MPI
+
     from .run import run
+
+    comm = MPI.COMM_WORLD if comm is None else comm
 
     row = {"case": case.name, "what": case.what, "verdict": "", "cfl_max": None, "min_R": None,
            "mass_balance": None, "limiter_moved": None, "max_rel_l1_R": None, "final_R_fraction": None,
@@ -97,7 +101,7 @@ def run_case(case: Case, progress: bool = True) -> dict:
     t0 = time.perf_counter()
     try:
         sc = scene_of(case)
-        r = run(sc, progress=progress)
+        r = run(sc, progress=progress, comm=comm)
     except (SceneError, SolverError) as exc:
         row["verdict"] = f"stopped: {exc}"
         row["wall_s"] = time.perf_counter() - t0
@@ -108,8 +112,9 @@ def run_case(case: Case, progress: bool = True) -> dict:
                limiter_moved=m["redistributed_mass"] / mass0, wall_s=time.perf_counter() - t0)
     if s["errors"]:
         row["max_rel_l1_R"] = max(e["rel_l1_R"] for e in s["errors"])
-    peak = float(np.max(r.R_integral))
-    row["final_R_fraction"] = float(r.R_integral[-1]) / peak if peak > 0 else 0.0
+    integral = comm.bcast(r.R_integral, root=0)          # the records live on rank 0
+    peak = float(np.max(integral))
+    row["final_R_fraction"] = float(integral[-1]) / peak if peak > 0 else 0.0
     problems = []
     if abs(m["mass_balance"]) > (1e-10 if sc.scheme.family == "dg" else 1e-3):
         problems.append(f"mass balance {m['mass_balance']:.1e}")
@@ -128,7 +133,12 @@ def run_case(case: Case, progress: bool = True) -> dict:
     return row
 
 
-def run_suite(out: Path, only: list[str] | None = None, quick: bool = False) -> list[dict]:
+def run_suite(out: Path, only: list[str] | None = None, quick: bool = False, comm=None) -> list[dict]:
+    """Every case on `comm` (default COMM_WORLD: `mpirun -n 2 fem stability` runs each case on two
+    ranks, with the verdicts of one); rank 0 writes the tables."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD if comm is None else comm
     cases = [c for c in CASES if (not only or c.name in only) and not (quick and c.long)]
     unknown = set(only or ()) - {c.name for c in CASES}
     if unknown:
@@ -136,11 +146,14 @@ def run_suite(out: Path, only: list[str] | None = None, quick: bool = False) -> 
     rows = []
     for k, case in enumerate(cases, 1):
         log.info("[%d/%d] %s: %s", k, len(cases), case.name, case.what)
-        rows.append(run_case(case))
+        rows.append(run_case(case, comm=comm))
+        rows[-1]["ranks"] = comm.size
         log.info("    %s (%.1f s)", rows[-1]["verdict"], rows[-1]["wall_s"])
-    write_table(out, "stability", rows)
-    (out / "stability.md").write_text(markdown(rows))
-    plot(rows, out / "stability.png")
+    if comm.rank == 0:
+        write_table(out, "stability", rows)
+        (out / "stability.md").write_text(markdown(rows))
+        plot(rows, out / "stability.png")
+    comm.barrier()
     return rows
 
 

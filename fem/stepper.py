@@ -36,6 +36,7 @@ QUADRATURE_TS = {"theta", "cn", "beuler"}
 # 0; once they become subnormal, every kernel that touches them runs several times slower
 # (stage III of the paper's case: 0.7 ms against 0.3 ms per step at 500 cells).
 SUBNORMAL = np.finfo(float).tiny
+MAX_STEPS = 10**9                # the most steps a run may take (TS's limit)
 
 
 @dataclass
@@ -260,7 +261,7 @@ class TimeStepper:
         if self.scheme.dead_zone and self.scheme.family == "dg" and dead_zone.applies(disc.cell.model, disc.R_in):
             self.dead_zone = dead_zone.DeadZone(disc, self.X.getArray(readonly=True)[: self.n])
         self.ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
-        self.ts.setMaxSteps(10**9)
+        self.ts.setMaxSteps(MAX_STEPS)
         self.ts.setTime(0.0)
         self.ts.setPostStep(self._post_step)
         try:

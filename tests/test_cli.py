@@ -73,12 +73,22 @@ BAD_SCENES = {
     "too many cells": scene_text(mesh="cells = 1099511627776"),
     "missing mesh file": scene_text(mesh='file = "nowhere.msh"'),
     "corrupt mesh file": scene_text(mesh='file = "corrupt.msh"'),
+    # found by the fuzzer (tests/fuzzing.py): a run that would never end, a cell naming no vertex
+    "an output time beyond the step budget": scene_text(output='times = ["1e300"]'),
+    "a mesh file whose cells name no vertex": scene_text(mesh='file = "bad_cells.xdmf"'),
 }
 
 
 @pytest.mark.parametrize("case", list(BAD_SCENES))
 def test_bad_scene(case, tmp_path):
     (tmp_path / "corrupt.msh").write_text("$MeshFormat\nthis is not a mesh\n")
+    if "name no vertex" in case:
+        import meshio
+
+        x = np.linspace(0.0, 1000.0, 9)
+        cells = np.stack([np.arange(8), np.arange(1, 9)], axis=1)
+        cells[2] = [2, 40]
+        meshio.write(tmp_path / "bad_cells.xdmf", meshio.Mesh(np.stack([x, 0 * x], axis=1), [("line", cells)]))
     path = write(tmp_path, BAD_SCENES[case])
     out = tmp_path / "out"
     proc = run_cli("run", path, "--out", out, "--quiet")
@@ -210,3 +220,27 @@ def test_main_command_prints_the_table(tmp_path):
     s = summary(tmp_path / "o")
     assert f"{s['analytic']['R_max']:.6g}" in proc.stdout
     assert f"{s['measured']['mass_balance']:.3e}" in proc.stdout
+
+
+def test_graded_mesh_that_rounded_its_last_vertex_runs(tmp_path):
+    """Found by the fuzzer: 20 cells graded by 2 ended at L·(1 − 1e-16), and the fused stage refused the
+    mesh with a traceback.  The last vertex is now L exactly."""
+    from fem.meshing import graded_vertices
+
+    for g in np.linspace(1.01, 5.0, 200):
+        for n in (2, 7, 20, 50, 500):
+            for where in ("top", "bottom", "both"):
+                x = graded_vertices(1000.0, n, float(g), where)
+                assert x[0] == 0.0 and x[-1] == 1000.0
+    proc = run_cli("run", write(tmp_path, scene_text(mesh="cells = 20\ngrading = 2.0")), "--out", tmp_path / "o",
+                   "--quiet")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_degenerate_analytic_events_print_without_a_division(tmp_path):
+    """Found by the fuzzer: with d = 1e20 (≫ L) the analytic R_max and t_exit are 0, and the table of
+    `fem run` divided by them after a finished run.  The relative difference is now '–'."""
+    proc = run_cli("run", write(tmp_path, scene_text(model="d = 100000000000000000000", mesh="cells = 8",
+                                                     output='times = ["0.02*t1"]')), "--out", tmp_path / "o")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert "–" in proc.stdout.splitlines()[3]

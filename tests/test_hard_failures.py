@@ -210,3 +210,55 @@ def test_a_complete_checkpoint_writes_its_outputs_again(tmp_path):
     assert a["times"] == b["times"]
     for name in ("R", "h_tilde"):
         assert all(np.array_equal(u, v) for u, v in zip(a[name], b[name]))
+
+
+def _descendants(pid: int) -> list[int]:
+    """The processes below pid (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for stat in os.listdir("/proc"):
+        if stat.isdigit():
+            try:
+                ppid = int(open(f"/proc/{stat}/stat").read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(stat))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """A process that still runs (not gone, not a zombie)."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_killing_one_rank_ends_the_other_and_marks_nothing_complete(tmp_path):
+    """SIGKILL to one rank of a 2-rank run: the whole run ends within 60 s with a non-zero status and
+    the launcher's message, --out is never committed, and the next run reports what was left."""
+    out = tmp_path / "R"
+    cmd = ["mpirun", "-n", "2", "--oversubscribe", sys.executable, "-m", "fem", "run", str(OPEN_CELL), *LONG,
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob(".R.tmp-*/checkpoint.h5")):
+        time.sleep(0.05)
+    ranks = [p for p in _descendants(proc.pid) if b"fem" in open(f"/proc/{p}/cmdline", "rb").read()]
+    assert len(ranks) == 2
+    os.kill(ranks[-1], signal.SIGKILL)
+    t0 = time.time()
+    _, stderr = proc.communicate(timeout=60)
+    assert time.time() - t0 < 60 and proc.returncode != 0
+    assert "signal 9" in stderr or "Killed" in stderr or "killed" in stderr, stderr
+    assert not out.exists()                          # nothing is marked complete
+    gone = time.time() + 10
+    while time.time() < gone and any(_alive(p) for p in ranks):
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in ranks)         # no rank is left waiting in a collective
+    nxt = run_cli("run", OPEN_CELL, *SHORT, "--out", out)
+    assert nxt.returncode == 0 and "died" in nxt.stderr, nxt.stderr

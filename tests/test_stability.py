@@ -55,3 +55,32 @@ def test_a_failure_keeps_the_output_written_so_far(tmp_path):
     s = summary(out)
     assert s["complete"] is False and "SNES reason" in s["failure"]
     assert read_fields(out)["times"] == [0.0]
+
+
+def _rows(folder):
+    with open(folder / "stability.csv") as fh:
+        return {r["case"]: r for r in csv.DictReader(fh)}
+
+
+def test_suite_on_two_ranks_gives_the_serial_verdicts(tmp_path):
+    """`mpirun -n 2 fem stability`: every verdict equals the serial one; for explicit DG the figures
+    from the gathered fields (largest error, min R, largest CFL) are bitwise the serial ones."""
+    serial = run_cli("stability", "--out", tmp_path / "one", "--only", *FAST)
+    assert serial.returncode == 0, serial.stderr
+    two = run_cli("stability", "--out", tmp_path / "two", "--only", *FAST, ranks=2)
+    assert two.returncode == 0, two.stderr
+    a, b = _rows(tmp_path / "one"), _rows(tmp_path / "two")
+    assert list(a) == list(b) and set(a) == set(FAST)
+    for name in FAST:
+        assert a[name]["verdict"] == b[name]["verdict"], name
+        assert (a[name]["ranks"], b[name]["ranks"]) == ("1", "2")
+        explicit = name not in ("implicit-cfl-10",) and not a[name]["verdict"].startswith("stopped")
+        for key in ("max_rel_l1_R", "min_R", "cfl_max"):
+            if not a[name][key]:
+                assert not b[name][key]
+            elif explicit:
+                assert a[name][key] == b[name][key], (name, key)
+            else:
+                assert abs(float(a[name][key]) - float(b[name][key])) <= 1e-9 * max(abs(float(a[name][key])), 1e-300)
+        if a[name]["mass_balance"]:
+            assert abs(float(a[name]["mass_balance"]) - float(b[name]["mass_balance"])) <= 1e-12

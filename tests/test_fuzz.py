@@ -1,0 +1,45 @@
+"""Fuzzed input (tests/fuzzing.py): 200 generated scenes and command lines, fixed and derandomized.
+
+Every example runs to completion on a tiny mesh over a short time, or exits 2 with one
+`fem: error:` line; never a traceback, a hang, a write outside --out, or a NaN in a finished
+run.  `runs/fuzz_report.py` runs 5000 examples and writes what it finds; each finding becomes a
+fixed case in tests/test_cli.py.
+"""
+from __future__ import annotations
+
+import itertools
+import shutil
+import tempfile
+from pathlib import Path
+
+from hypothesis import HealthCheck, given, settings
+
+import fuzzing
+
+_count = itertools.count()
+
+
+def test_the_fuzzer_makes_valid_and_invalid_examples(tmp_path):
+    """The generator reaches both outcomes (so the property below tests runs, not just refusals)."""
+    codes = set()
+
+    @settings(max_examples=40, derandomize=True, database=None, deadline=None,
+              suppress_health_check=list(HealthCheck))
+    @given(fuzzing.examples())
+    def collect(ex):
+        codes.add(fuzzing.run_example(ex, tmp_path / f"e{next(_count)}").code)
+
+    collect()
+    assert {0, 2} <= codes
+
+
+@settings(max_examples=200, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck))
+@given(fuzzing.examples())
+def test_generated_input_runs_or_gets_one_error_line(ex):
+    folder = Path(tempfile.mkdtemp(prefix="fem-fuzz-"))
+    try:
+        outcome = fuzzing.run_example(ex, folder)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    assert outcome.ok, (f"{outcome.why}\nargv: {outcome.argv}\nscene:\n{outcome.scene}\n"
+                        f"stderr:\n{outcome.stderr[-2000:]}")

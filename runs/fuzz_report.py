@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import argparse
 import collections
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -54,11 +52,7 @@ def main() -> None:
               suppress_health_check=list(HealthCheck))
     @given(fuzzing.examples())
     def each(ex):
-        folder = Path(tempfile.mkdtemp(prefix="fem-fuzz-"))
-        try:
-            o = fuzzing.run_example(ex, folder)
-        finally:
-            shutil.rmtree(folder, ignore_errors=True)
+        o = fuzzing.run_in_temporary_folder(ex)
         kind = _kind(o)
         rows.append({"example": len(rows), "exit": o.code, "outcome": kind, "why": o.why[:200]})
         if not o.ok:

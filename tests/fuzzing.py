@@ -296,3 +296,15 @@ def _judge(code, stderr: str, out: Path, folder: Path, before: set) -> str:
         if not all(np.all(np.isfinite(u)) for n in ("R", "h_tilde") for u in f[n]):
             return "a non-finite field value"
     return ""
+
+
+def run_in_temporary_folder(ex: Example) -> Outcome:
+    """`run_example` in a fresh temporary folder, removed once the example is judged."""
+    import shutil
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="fem-fuzz-"))
+    try:
+        return run_example(ex, folder)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)

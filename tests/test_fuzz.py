@@ -8,9 +8,6 @@ fixed case in tests/test_cli.py.
 from __future__ import annotations
 
 import itertools
-import shutil
-import tempfile
-from pathlib import Path
 
 from hypothesis import HealthCheck, given, settings
 
@@ -36,10 +33,6 @@ def test_the_fuzzer_makes_valid_and_invalid_examples(tmp_path):
 @settings(max_examples=200, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck))
 @given(fuzzing.examples())
 def test_generated_input_runs_or_gets_one_error_line(ex):
-    folder = Path(tempfile.mkdtemp(prefix="fem-fuzz-"))
-    try:
-        outcome = fuzzing.run_example(ex, folder)
-    finally:
-        shutil.rmtree(folder, ignore_errors=True)
+    outcome = fuzzing.run_in_temporary_folder(ex)
     assert outcome.ok, (f"{outcome.why}\nargv: {outcome.argv}\nscene:\n{outcome.scene}\n"
                         f"stderr:\n{outcome.stderr[-2000:]}")

@@ -187,6 +187,8 @@ class Checkpoint:
             for key in ("scene", "t", "step", "dt_cfl", "outflow"):
                 if key not in self.attrs:
                     raise KeyError(key)
+        except SceneError:
+            raise
         except (OSError, KeyError, ValueError, TypeError) as exc:
             raise SceneError(f"checkpoint {str(path)!r} is unreadable ({exc})") from None
         self.path = path

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import logging
 import math
 import signal
 import traceback
@@ -245,6 +246,8 @@ def run_example(ex: Example, folder: Path, timeout: int = 60) -> Outcome:
         argv += ["--set", s]
     argv += ex.flags
     before = set(p.name for p in folder.iterdir())
+    fem_log = logging.getLogger("fem")               # cli.main configures it: put it back afterwards
+    saved = (list(fem_log.handlers), fem_log.level, fem_log.propagate)
     err = io.StringIO()
     cwd = os.getcwd()
     code, why = None, ""
@@ -264,6 +267,8 @@ def run_example(ex: Example, folder: Path, timeout: int = 60) -> Outcome:
         from petsc4py import PETSc
 
         PETSc.Options().clear()                    # no example's options reach the next one
+        fem_log.handlers[:], fem_log.propagate = saved[0], saved[2]
+        fem_log.setLevel(saved[1])
     stderr = err.getvalue()
     if not why:
         why = _judge(code, stderr, out, folder, before)

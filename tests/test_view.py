@@ -312,8 +312,11 @@ def test_a_checkpoint_with_broken_spacetime_rows_is_refused(ranks, tmp_path):
 
     half = [*SCENE, "--set", 'output.times=["0.5*t1", "t1"]']
     assert run_cli("run", OPEN_CELL, *half, "--out", tmp_path / "half").returncode == 0
+    from fem import checkpoint
+
     with h5py.File(tmp_path / "half" / "checkpoint.h5", "a") as h5:
         del h5["spacetime/x_edges"]
+        h5.attrs["checksum"] = checkpoint.checksum(h5)    # a consistent file of the wrong structure
     proc = run_cli("run", OPEN_CELL, *SCENE, "--set", 'output.times=["0.5*t1", "t1", "t2"]',
                    "--out", tmp_path / "rest", "--restart", tmp_path / "half", ranks=ranks, timeout=300)
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("fem: error:")]

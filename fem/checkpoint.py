@@ -57,6 +57,19 @@ def scene_key(scene, mesh_hash: str) -> str:
     return json.dumps(key, sort_keys=True)
 
 
+def _value_bytes(v) -> bytes:
+    """An attribute's value as bytes that do not depend on the numpy or h5py version (numpy 2
+    writes repr(np.float64(1.5)) as 'np.float64(1.5)'): dtype, shape and raw data for numbers."""
+    if isinstance(v, str):
+        return b"s:" + v.encode()
+    if isinstance(v, bytes):
+        return b"b:" + v
+    a = np.asarray(v)
+    if a.dtype.kind in "OUS":
+        return b"o:" + repr([str(x) for x in a.ravel()]).encode()
+    return f"{a.dtype.str}:{a.shape}:".encode() + np.ascontiguousarray(a).tobytes()
+
+
 def checksum(h5) -> str:
     """SHA-256 over every dataset (name, dtype, shape, bytes) and every attribute but the checksum,
     in sorted order."""
@@ -65,7 +78,7 @@ def checksum(h5) -> str:
     def attrs(name, obj):
         for k in sorted(obj.attrs):
             if k != "checksum":
-                digest.update(f"{name}@{k}={obj.attrs[k]!r}".encode())
+                digest.update(f"{name}@{k}=".encode() + _value_bytes(obj.attrs[k]))
 
     attrs("/", h5)
     names = []

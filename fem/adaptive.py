@@ -28,7 +28,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import adapt, compat, fused, native, scan
+from . import adapt, compat, fused, native
 from .discretisation import Discretisation
 from .errors import SceneError, SolverError
 from .stepper import SUBNORMAL, ssp_coefficient
@@ -160,7 +160,6 @@ class AdaptiveRun:
         self.disc = disc                                          # keeps the forms alive
         self.speed_law = tuple(float(v) for v in self.cell.model.velocity.speed_law())
         self.setup_s = time.perf_counter() - t0
-        self.jit_s = timer.get("jit", 0.0)
         opts = PETSc.Options()              # the SSP method of the uniform runs, or the one the options ask for
         kind = opts.getString("ts_ssp_type", "rks3")
         self.ssp = (kind, opts.getInt("ts_ssp_nstages", 4 if kind == "rks3" else 5))

@@ -169,6 +169,20 @@ def _run(args) -> int:
     from . import scene as scene_mod
     from .run import run
 
+    from . import heap
+    from .errors import SceneError
+
+    data = scene_mod.read_toml(args.scene)
+    if heap.is_surface(data):
+        if args.restart:
+            raise SceneError("--restart: 2-D runs have no checkpoints yet; rerun from t = 0")
+        sc = heap.load(args.scene, args.set)
+        out = Path(args.out) if args.out else DEFAULT_OUT / sc.name
+        result = heap.run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet)
+        if MPI.COMM_WORLD.rank == 0:
+            print(format_surface_table(result.summary))
+            print(f"outputs in {result.out_dir}")
+        return 0
     sc = scene_mod.load(args.scene, args.set)
     out = Path(args.out) if args.out else DEFAULT_OUT / sc.name
     result = run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet, restart=args.restart)
@@ -215,6 +229,20 @@ def format_table(s: dict) -> str:
                      + (f"; about {res['cells_needed']} cells needed" if res["verdict"] != "resolved" else ""))
     w = s["wall_s"]
     lines.append(f"wall time: JIT {w['jit']:.2f} s, solve {w['solve']:.2f} s, total {w['total']:.2f} s")
+    return "\n".join(lines)
+
+
+def format_surface_table(s: dict) -> str:
+    """The summary of a 2-D run that `fem run` prints."""
+    q = s["mesh_quality"]
+    lines = [f"{s['scene']}: 2-D heap, {s['triangles']} triangles (radius ratio ≥ {q['radius_ratio_min']:.2f}), "
+             f"{s['vertices']} vertices, {s['steps']} steps to t = {s['t_final']:.6g}",
+             f"{'mass balance (rel.)':<24}{s['mass_balance_rel']:>14.3e}",
+             f"{'min R':<24}{s['min_R']:>14.3e}",
+             f"{'poured':<24}{s['poured']:>14.6g}"]
+    for side, v in s["outflow"].items():
+        lines.append(f"{'outflow ' + side:<24}{v:>14.6g}")
+    lines.append(f"wall time {s['wall_s']:.2f} s")
     return "\n".join(lines)
 
 
@@ -269,7 +297,14 @@ def _sweep(args) -> int:
 
 
 def _view(args) -> int:
+    from . import view2d
     from .view import render
+
+    if view2d.is_surface_run(Path(args.folder)):
+        png = view2d.render(Path(args.folder), Path(args.png) if args.png else None,
+                            animate=Path(args.animate) if args.animate else None, fps=args.fps)
+        print(f"wrote {png}" + (f" and {args.animate}" if args.animate else ""))
+        return 0
 
     view = render(Path(args.folder), Path(args.png) if args.png else None, window=args.window,
                   animate=Path(args.animate) if args.animate else None, fps=args.fps)

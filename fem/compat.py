@@ -369,3 +369,100 @@ class SerialXDMF:
 
     def close(self) -> None:
         self._file.close()
+
+
+# -- 2-D tables (triangles) ---------------------------------------------------------------
+def _cell_name(mesh) -> str:
+    return mesh.topology.cell_name() if hasattr(mesh.topology, "cell_name") else \
+        dolfinx.cpp.mesh.to_string(mesh.topology.cell_type)
+
+
+def space_on(mesh, family: str, degree: int, shape: tuple = ()):
+    """A Lagrange space ("CG" or "DG") on any mesh's cell; `shape` (2,) for a vector field."""
+    cell = _cell_name(mesh)
+    with jit():
+        if BASIX_UFL:
+            el = _basix_ufl.element("Lagrange", cell, degree, discontinuous=family == "DG",
+                                    shape=shape or None)
+        elif shape:
+            el = ufl.VectorElement(family, cell, degree, dim=shape[0])
+        else:
+            el = ufl.FiniteElement(family, cell, degree)
+        return _space(mesh, el)
+
+
+def cell_vertex_coordinates(mesh) -> np.ndarray:
+    """(cells, 3, 2) the vertex coordinates of every local triangle (ghosts too), in dofmap order."""
+    g = np.asarray(_adjacency_array(mesh.geometry.dofmap), dtype=np.int64).reshape(-1, 3)
+    return mesh.geometry.x[:, :2][g]
+
+
+def cell_areas(mesh) -> np.ndarray:
+    x = cell_vertex_coordinates(mesh)
+    return 0.5 * np.abs((x[:, 1, 0] - x[:, 0, 0]) * (x[:, 2, 1] - x[:, 0, 1])
+                        - (x[:, 2, 0] - x[:, 0, 0]) * (x[:, 1, 1] - x[:, 0, 1]))
+
+
+def exterior_facets(mesh) -> np.ndarray:
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    return np.asarray(_mesh.exterior_facet_indices(mesh.topology), dtype=np.int32)
+
+
+def vertex_to_node(mesh) -> np.ndarray:
+    """Topology vertex → geometry node of a P1 mesh (a cell's vertices and nodes come in the same order)."""
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim, 0)
+    c2v = _adjacency_array(mesh.topology.connectivity(tdim, 0)) if not BASIX_UFL else \
+        mesh.topology.connectivity(tdim, 0).array
+    nodes = _adjacency_array(mesh.geometry.dofmap)
+    out = np.full(mesh.topology.index_map(0).size_local + mesh.topology.index_map(0).num_ghosts, -1, np.int64)
+    out[np.asarray(c2v, dtype=np.int64)] = nodes
+    return out
+
+
+def facet_vertices(mesh, facets: np.ndarray) -> np.ndarray:
+    """(facets, 2, 2) the end points of the given facets of a triangle mesh."""
+    mesh.topology.create_connectivity(1, 0)
+    f2v = mesh.topology.connectivity(1, 0)
+    v = np.array([f2v.links(int(f)) for f in facets], dtype=np.int64).reshape(-1, 2)
+    return mesh.geometry.x[vertex_to_node(mesh)[v.ravel()], :2].reshape(-1, 2, 2)
+
+
+def ds_measure(mesh, facet_tags):
+    return ufl.Measure("ds", domain=mesh, subdomain_data=facet_tags)
+
+
+def write_xdmf_mesh_tags(path: str, mesh, tags) -> None:
+    """The mesh and its facet tags in one XDMF file (beside the fields)."""
+    with _io.XDMFFile(mesh.comm, path, "w") as f:
+        f.write_mesh(mesh)
+        mesh.topology.create_connectivity(1, 2)
+        f.write_meshtags(tags, mesh.geometry) if BASIX_UFL else f.write_meshtags(tags)
+
+
+_VECTORS: dict = {}
+
+
+def assemble_vector_array(compiled) -> np.ndarray:
+    """The assembled linear form as the local array of a cached PETSc vector (owned entries complete)."""
+    b = _VECTORS.get(id(compiled))
+    if b is None:
+        b = _VECTORS[id(compiled)] = (create_vector(compiled), compiled)
+    assemble_vector_into(b[0], compiled)
+    return b[0].getArray(readonly=True)
+
+
+def assemble_scalar(compiled) -> float:
+    """A functional summed over the ranks."""
+    value = _fem.assemble_scalar(compiled)
+    mesh = compiled.mesh if BASIX_UFL else compiled.mesh
+    return float(mesh.comm.allreduce(value, op=MPI.SUM))
+
+
+def interpolate_expression(f, expr) -> None:
+    """f ← the UFL expression at f's interpolation points."""
+    ip = f.function_space.element.interpolation_points
+    ip = ip() if callable(ip) else ip
+    with jit():
+        f.interpolate(_fem.Expression(expr, ip))

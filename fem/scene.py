@@ -346,32 +346,36 @@ _FIELD_OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.m
 _FIELD_HELP = ("numbers, x, L, + - * / **, parentheses and the functions " + ", ".join(_FIELD_FUNCTIONS))
 
 
-def _parse_field(expr: str, key: str):
+def _field_help(names) -> str:
+    return _FIELD_HELP.replace("x, L", ", ".join(names))
+
+
+def _parse_field(expr: str, key: str, names=("x", "L")):
     try:
         tree = ast.parse(expr, mode="eval").body
     except SyntaxError:
-        raise SceneError(f"{key} = {expr!r} is not a valid expression; it may use {_FIELD_HELP}") from None
-    _check_field(tree, key, expr)
+        raise SceneError(f"{key} = {expr!r} is not a valid expression; it may use {_field_help(names)}") from None
+    _check_field(tree, key, expr, tuple(names))
     return tree
 
 
-def _check_field(node, key, expr) -> None:
+def _check_field(node, key, expr, names=("x", "L")) -> None:
     """The expression uses only what _eval_field knows (checked once, before any run)."""
     ok = (isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool)) \
-        or (isinstance(node, ast.Name) and node.id in ("x", "L"))
+        or (isinstance(node, ast.Name) and node.id in names)
     if isinstance(node, ast.BinOp) and type(node.op) in _FIELD_OPS:
-        _check_field(node.left, key, expr), _check_field(node.right, key, expr)
+        _check_field(node.left, key, expr, names), _check_field(node.right, key, expr, names)
         ok = True
     elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-        _check_field(node.operand, key, expr)
+        _check_field(node.operand, key, expr, names)
         ok = True
     elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FIELD_FUNCTIONS \
             and not node.keywords and len(node.args) == (2 if node.func.id in ("min", "max") else 1):
         for arg in node.args:
-            _check_field(arg, key, expr)
+            _check_field(arg, key, expr, names)
         ok = True
     if not ok:
-        raise SceneError(f"{key} = {expr!r}: {ast.unparse(node)!r} is not allowed; it may use {_FIELD_HELP}")
+        raise SceneError(f"{key} = {expr!r}: {ast.unparse(node)!r} is not allowed; it may use {_field_help(names)}")
 
 
 def _eval_field(node, names):

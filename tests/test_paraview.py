@@ -31,3 +31,29 @@ def test_pvbatch_reads_the_fields(tmp_path):
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "paraview ok" in proc.stdout
+
+
+def test_pvbatch_renders_a_2d_heap(tmp_path):
+    """ParaView opens a 2-D run (h on the vertices, R, |∇h| and Q(R)s on the triangles), finds the
+    arrays equal to fields.h5, and renders h warped by scalar, coloured by R: the image holds the
+    coloured heap (not just the background)."""
+    from fem import heap
+
+    out = tmp_path / "cone"
+    sc = heap.from_dict({"model": {"theta_n": 0.5}, "table": {"shape": "disc", "size": [30.0], "cell_size": 3.0},
+                         "heap": {"h0": "theta_max * delta"}, "output": {"times": ["0.5*t1", "t1"]}}, name="cone")
+    heap.run(sc, out=out)
+    png = tmp_path / "heap.png"
+    # rendering needs an X server: a virtual one (xvfb-run, from ./dev's packages)
+    xvfb = ["xvfb-run", "-a"] if shutil.which("xvfb-run") else []
+    proc = subprocess.run(xvfb + ["pvbatch", str(REPO / "tests" / "paraview_surface.py"), str(out), str(png)],
+                          env=cli_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "paraview surface ok" in proc.stdout
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(png)[..., :3]
+    background = np.all(img > 0.97, axis=2)
+    coloured = np.ptp(img, axis=2) > 0.2          # a colour-mapped pixel (not grey, not white)
+    assert 0.05 < 1 - background.mean() < 0.95
+    assert coloured.mean() > 0.02

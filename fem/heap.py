@@ -1,0 +1,502 @@
+"""2-D scenes: a heap on a table, read from TOML, stepped with PETSc TS and written for ParaView.
+
+A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
+
+    [model]                  # the keys of a 1-D scene, plus
+    theta_n = 0.5            # the neutral slope θ_n (rad)
+    [table]
+    shape = "disc"           # "rectangle" | "disc" | "lshape" | "polygon"; or file = "table.msh"
+    size = [300.0]           # rectangle [a, b]; disc [radius]; lshape [outer side]
+    vertices = [[0, 0], ...] # polygon only (counter-clockwise)
+    angle = 0.0              # degrees, a rotation about the origin
+    cell_size = 10.0
+    walls = []               # the wall sides (fem.table); every other side is open
+    [heap]
+    h0 = "(theta_n + eta) * delta"   # an expression of x, y, r, delta and the [model] names
+    R0 = 0.0                 # a number or an expression of the same names
+    source = 0.0             # f(x, y, t): grains poured per unit area and time
+    [scheme]
+    cfl = 0.9                # Δt = cfl × (the SSP coefficient) × the forward-Euler bound (fem.surface)
+    epsilon = 1e-3           # the direction's regularisation, ε/θ_n
+    [output]
+    times = ["t2", "t_end"]  # numbers or expressions of t1, t_exit, t2, t_end: the events of the
+                             # 1-D open cell of length δ_max (the largest distance to an open edge)
+    fields = true            # fields.xdmf: h (vertices), R, |∇h| and Q(R)s (triangles)
+    records = 2000           # rows of outflow.csv (the outflow of every open side against time)
+
+``delta`` is the distance to the nearest open edge, ``r`` the distance to the origin;
+the [model] names are d, gamma, v0, alpha, xi_prime, v_uh, eta, theta_n and theta_max = θ_n + η.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field, fields as dc_fields
+from pathlib import Path
+
+import numpy as np
+
+from . import scene as scene_mod
+from .errors import SceneError, SolverError
+
+log = logging.getLogger(__name__)
+
+MODEL_NAMES = ("d", "gamma", "v0", "alpha", "xi_prime", "v_uh", "eta", "theta_n", "theta_max")
+FIELD_NAMES = ("x", "y", "r", "delta") + MODEL_NAMES
+
+
+@dataclass(frozen=True)
+class HeapSpec:
+    h0: float | str = "(theta_n + eta) * delta"
+    R0: float | str = 0.0
+    source: float | str = 0.0
+
+
+@dataclass(frozen=True)
+class SurfaceScheme:
+    cfl: float = 0.9
+    epsilon: float = 1e-3
+
+
+@dataclass(frozen=True)
+class SurfaceOutput:
+    times: tuple = ("t2", "t_end")
+    fields: bool = True
+    records: int = 2000
+
+
+@dataclass(frozen=True)
+class SurfaceScene:
+    model: scene_mod.ModelSpec
+    theta_n: float
+    table: object
+    heap: HeapSpec
+    scheme: SurfaceScheme
+    output: SurfaceOutput
+    name: str = "scene"
+    base_dir: str = "."
+
+    def names(self) -> dict:
+        m = self.model
+        out = {k: getattr(m, k) for k in MODEL_NAMES if hasattr(m, k)}
+        out.update(theta_n=self.theta_n, theta_max=self.theta_n + m.eta)
+        return out
+
+    def surface_model(self):
+        from .surface import SurfaceModel
+
+        legacy = scene_mod.Scene(model=self.model)
+        return SurfaceModel(legacy.open_cell().model, self.theta_n, self.scheme.epsilon)
+
+    def events(self, delta_max: float) -> dict:
+        from . import analytic, model as M
+
+        legacy = scene_mod.Scene(model=self.model, cell=scene_mod.CellSpec(L=float(delta_max)))
+        return analytic.events(legacy.open_cell().saturated_equivalent())
+
+
+def is_surface(data: dict) -> bool:
+    return "table" in data or "heap" in data
+
+
+def from_dict(data: dict, name: str = "scene", base_dir: str = ".") -> SurfaceScene:
+    from .table import TableSpec
+
+    allowed = {"model", "table", "heap", "scheme", "output"}
+    unknown = set(data) - allowed
+    if unknown:
+        raise SceneError(f"unknown section(s) {sorted(unknown)} in a 2-D scene; allowed: {sorted(allowed)}")
+    for sec in allowed:
+        if not isinstance(data.get(sec, {}), dict):
+            raise SceneError(f"[{sec}] must be a table")
+    model_raw = dict(data.get("model", {}))
+    theta_n = model_raw.pop("theta_n", 0.5)
+    if isinstance(theta_n, bool) or not isinstance(theta_n, (int, float)) or not (0 < theta_n < 10):
+        raise SceneError(f"model.theta_n must be a positive number (rad), got {theta_n!r}")
+    # the [model] checks of a 1-D scene (a nominal 1-D seed: the 2-D seed check is _validate's)
+    legacy = scene_mod.from_dict({"model": model_raw, "cell": {"R0": 1.0}}, name=name, base_dir=base_dir)
+    parts = {}
+    for sec, cls in (("table", TableSpec), ("heap", HeapSpec), ("scheme", SurfaceScheme), ("output", SurfaceOutput)):
+        raw = data.get(sec, {})
+        known = {f.name: f for f in dc_fields(cls)}
+        bad = set(raw) - set(known)
+        if bad:
+            raise SceneError(f"unknown key(s) {sorted(bad)} in [{sec}]; allowed: {sorted(known)}")
+        kwargs = {}
+        for k, v in raw.items():
+            kwargs[k] = _typed(sec, k, v, known[k].type)
+        parts[sec] = cls(**kwargs)
+    table = parts["table"]
+    if table.file is not None:
+        p = Path(table.file)
+        table = type(table)(**{**table.__dict__, "file": str(p if p.is_absolute() else Path(base_dir) / p)})
+    sc = SurfaceScene(legacy.model, float(theta_n), table, parts["heap"], parts["scheme"], parts["output"],
+                      name, base_dir)
+    _validate(sc)
+    return sc
+
+
+def _typed(sec, key, value, annotation):
+    if annotation in ("tuple[float, ...]", "tuple[tuple[float, float], ...]", "tuple[str, ...]", "tuple"):
+        if not isinstance(value, (list, tuple)):
+            raise SceneError(f"{sec}.{key} must be a list, got {value!r}")
+        if annotation == "tuple[float, ...]":
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                raise SceneError(f"{sec}.{key} must be a list of numbers, got {value!r}")
+            return tuple(float(v) for v in value)
+        if annotation == "tuple[tuple[float, float], ...]":
+            ok = all(isinstance(p, (list, tuple)) and len(p) == 2 and all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) for c in p) for p in value)
+            if not ok:
+                raise SceneError(f"{sec}.{key} must be a list of [x, y] pairs, got {value!r}")
+            return tuple((float(a), float(b)) for a, b in value)
+        if annotation == "tuple[str, ...]":
+            if not all(isinstance(v, str) for v in value):
+                raise SceneError(f"{sec}.{key} must be a list of side names, got {value!r}")
+        return tuple(value)
+    return scene_mod._typed(sec, key, value, annotation)
+
+
+def _validate(sc: SurfaceScene) -> None:
+    if not (0 < sc.scheme.cfl <= 1):
+        raise SceneError(f"scheme.cfl must be in (0, 1] (1 is the monotone bound), got {sc.scheme.cfl}")
+    if not (0 < sc.scheme.epsilon < 0.1):
+        raise SceneError(f"scheme.epsilon must be in (0, 0.1), got {sc.scheme.epsilon}")
+    if sc.output.records < 2:
+        raise SceneError(f"output.records must be ≥ 2, got {sc.output.records}")
+    for key in ("h0", "R0", "source"):
+        v = getattr(sc.heap, key)
+        if isinstance(v, str):
+            scene_mod._parse_field(v, f"heap.{key}", FIELD_NAMES + (("t",) if key == "source" else ()))
+    if sc.model.exchange == "interpolated" and sc.heap.R0 in (0, 0.0) and sc.heap.source in (0, 0.0):
+        raise SceneError("the interpolated exchange vanishes with R: give a seed heap.R0 > 0 or a source "
+                         "heap.source > 0, else nothing moves")
+    if not sc.output.times:
+        raise SceneError("output.times must name at least one time")
+
+
+def load(path, overrides=()) -> SurfaceScene:
+    p = Path(path)
+    data = scene_mod.read_toml(p)
+    for item in overrides:
+        scene_mod.apply_override(data, item)
+    return from_dict(data, name=p.stem, base_dir=str(p.parent))
+
+
+# -- the pieces of a run ---------------------------------------------------------------------
+def field_function(value, key: str, names: dict, with_t: bool = False):
+    """A number or an expression as a function of the point names (and t)."""
+    if not isinstance(value, str):
+        return lambda pts, t=0.0: np.full(len(pts["x"]), float(value))
+    allowed = FIELD_NAMES + (("t",) if with_t else ())
+    tree = scene_mod._parse_field(value, key, allowed)
+
+    def f(pts, t=0.0):
+        with np.errstate(all="ignore"):
+            v = scene_mod._eval_field(tree, {**names, **pts, "t": t})
+        return np.broadcast_to(np.asarray(v, float), np.shape(pts["x"])).copy()
+    return f
+
+
+def build_table(spec, comm):
+    """(mesh, facet tags, Sides, δ of points) of a table spec."""
+    from . import table as T
+    from .surface import Sides
+
+    mesh, tags = T.build(spec, comm)
+    if spec.file is None:
+        names = _side_names(spec)
+        outline = T.outline(spec)
+        kinds = {k + 1: bool(outline.kinds[k] == T.OPEN) for k in range(len(names))} \
+            if spec.shape != "disc" else {1: "rim" not in spec.walls}
+        sides = Sides({k: names[k - 1] for k in kinds}, kinds)
+        if spec.shape == "disc":
+            radius = float(spec.size[0])
+            delta = (lambda p: np.maximum(radius - np.hypot(p[:, 0], p[:, 1]), 0.0)) if "rim" not in spec.walls \
+                else (lambda p: np.full(len(p), np.inf))
+        else:
+            a, b = outline.open_segments()
+            delta = lambda p: T.distance_to_open_edges(p, None, (a, b))
+    else:
+        sides = Sides({T.OPEN: "open", T.WALL: "wall"}, {T.OPEN: True, T.WALL: False})
+        segs = T.facet_segments(mesh, tags, T.OPEN, comm)
+        delta = lambda p: T.distance_to_open_edges(p, None, segs)
+    return mesh, tags, sides, delta
+
+
+def _side_names(spec) -> list[str]:
+    if spec.shape == "disc":
+        return ["rim"]
+    if spec.shape == "rectangle":
+        return ["bottom", "right", "top", "left"]
+    n = 6 if spec.shape == "lshape" else len(spec.vertices) - (1 if np.allclose(spec.vertices[0], spec.vertices[-1]) else 0)
+    return [f"side{k + 1}" for k in range(n)]
+
+
+class SurfaceStepper:
+    """PETSc TS (SSP Runge–Kutta, rks3 with 4 stages) over the state (h, R, cumulative outflow of each open side)."""
+
+    def __init__(self, surf, h0, R0, cfl: float, progress=None):
+        from petsc4py import PETSc
+
+        self.surf, self.cfl, self.progress = surf, cfl, progress
+        self.nh, self.nR, self.nq = surf.nh, surf.nR, len(surf.sides.open_tags)
+        n = self.nh + self.nR + self.nq
+        self.X = PETSc.Vec().createSeq(n, comm=PETSc.COMM_SELF)
+        x = self.X.getArray()
+        x[: self.nh], x[self.nh: self.nh + self.nR], x[self.nh + self.nR:] = h0, R0, 0.0
+        self.F = self.X.duplicate()
+        self.ts = PETSc.TS().create(comm=PETSc.COMM_SELF)
+        self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
+        self.ts.setType("ssp")
+        opts = PETSc.Options()
+        opts.setValue("ts_ssp_type", "rks3")
+        opts.setValue("ts_ssp_nstages", 4)
+        self.ssp = 2.0
+        self.ts.setRHSFunction(self._rhs, self.F)
+        self.ts.setFromOptions()
+        self.ts.setSolution(self.X)
+        self.ts.setTime(0.0)
+        self.ts.setMaxSteps(2 ** 31 - 1)
+        self.ts.setMaxTime(1e300)
+        self.ts.setUp()
+        self.t, self.steps = 0.0, 0
+        self.min_R = float(np.min(R0, initial=0.0))
+
+    def _rhs(self, ts, t, X, F) -> None:
+        x = X.getArray(readonly=True)
+        f = F.getArray()
+        nh, nR = self.nh, self.nR
+        self.surf.rates(t, x[:nh], x[nh:nh + nR], f[:nh], f[nh:nh + nR], f[nh + nR:])
+
+    @property
+    def state(self):
+        x = self.X.getArray(readonly=True)
+        nh, nR = self.nh, self.nR
+        return x[:nh], x[nh:nh + nR], x[nh + nR:]
+
+    def advance(self, t_out: float, each_step=None) -> None:
+        while self.t < t_out * (1 - 1e-14):
+            h, R, _ = self.state
+            dt = self.cfl * self.ssp * self.surf.stable_dt(R)
+            if t_out - self.t <= dt * (1 + 1e-12):
+                dt = t_out - self.t
+            self.ts.setTime(self.t)
+            self.ts.setTimeStep(dt)
+            self.ts.step()
+            self.t = self.t + dt if self.t + dt < t_out else t_out
+            self.steps += 1
+            h, R, _ = self.state
+            Rmin = float(R.min(initial=0.0))
+            self.min_R = min(self.min_R, Rmin)
+            if not (np.isfinite(Rmin) and np.isfinite(float(h.sum()))):
+                raise SolverError(f"the 2-D state is not finite at t = {self.t:.6g} (step {self.steps})")
+            if each_step is not None:
+                each_step(self)
+            if self.progress is not None:
+                self.progress(self.t)
+
+
+@dataclass
+class SurfaceResult:
+    scene: SurfaceScene
+    times: list
+    frames: dict = field(default_factory=dict)     # name -> list of arrays at the output times
+    summary: dict = field(default_factory=dict)
+    out_dir: Path | None = None
+    surface: object = None
+    outflow_t: list = field(default_factory=list)
+    outflow_q: list = field(default_factory=list)   # cumulative outflow per open side
+
+
+def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = False, comm=None) -> SurfaceResult:
+    """Run a 2-D scene; with `out`, write fields.xdmf, table.xdmf, outflow.csv and summary.json there."""
+    from mpi4py import MPI
+
+    from . import io, table as T
+    from .run import Progress
+    from .surface import Surface
+
+    comm = comm or MPI.COMM_WORLD
+    wall0 = time.perf_counter()
+    folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
+    try:
+        mesh, tags, sides, delta_of = build_table(sc.table, comm)
+        names = sc.names()
+        surf = Surface(mesh, tags, sides, sc.surface_model())
+        if not sides.open_tags and sc.heap.source in (0, 0.0):
+            raise SceneError("the table has no open edge and the heap no source: nothing can move; "
+                             "open a side (table.walls) or pour (heap.source)")
+        Xv = surf.X
+        pts_v = _points(Xv, delta_of)
+        h0 = field_function(sc.heap.h0, "heap.h0", names)(pts_v)
+        if not np.all(np.isfinite(h0)):
+            raise SceneError("heap.h0 is not finite at every vertex (NaN or inf)")
+        if np.any(h0 < 0):
+            raise SceneError(f"heap.h0 is negative at {int(np.sum(h0 < 0))} vertices (min {h0.min():.3g}); "
+                             "a heap has h ≥ 0")
+        h0[surf.fixed] = 0.0
+        centroids = Xv[surf.cells_h].mean(axis=1)
+        order = np.argsort(surf.cells_R)
+        pts_c = _points(centroids, delta_of)
+        R0_cells = field_function(sc.heap.R0, "heap.R0", names)(pts_c)
+        if not np.all(np.isfinite(R0_cells)) or np.any(R0_cells < 0):
+            raise SceneError("heap.R0 must be finite and ≥ 0 everywhere")
+        R0 = np.empty(surf.nR)
+        R0[surf.cells_R] = R0_cells
+        src_f = field_function(sc.heap.source, "heap.source", names, with_t=True)
+        if not (isinstance(sc.heap.source, (int, float)) and sc.heap.source == 0):
+            def source(t, _pts=pts_c, _idx=surf.cells_R):
+                v = np.empty(surf.nR)
+                v[_idx] = src_f(_pts, t)
+                return v
+            test = source(0.0)
+            if not np.all(np.isfinite(test)) or np.any(test < 0):
+                raise SceneError("heap.source must be finite and ≥ 0 (grains are poured, not taken)")
+            surf.source = source
+        delta_max = float(np.max(np.where(np.isfinite(pts_v["delta"]), pts_v["delta"], 0.0)))
+        events = sc.events(max(delta_max, 1e-12))
+        times = [scene_mod.evaluate_time(t, events) for t in sc.output.times]
+        if any(t < 0 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+            raise SceneError(f"output.times must be ≥ 0 and strictly increasing, got {times}")
+        quality = T.quality(mesh)
+        log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f), to t = %g", sc.name, surf.nR, surf.nh,
+                 quality["radius_ratio_min"], times[-1])
+        bar = Progress(times[-1], comm, progress)
+        stepper = SurfaceStepper(surf, h0, R0, sc.scheme.cfl, progress=bar)
+        result = SurfaceResult(sc, times, frames={"h": [], "R": []}, surface=surf)
+        mass0 = surf.mass(h0, R0)
+        poured = [0.0]
+        rec_every = [max(1, 1)]
+
+        def each_step(st):
+            result.outflow_t.append(st.t)
+            result.outflow_q.append(np.array(st.state[2]))
+        writer = None
+        if folder is not None and sc.output.fields:
+            writer = SurfaceXDMF(folder.path / "fields.xdmf", surf)
+        result.outflow_t.append(0.0)
+        result.outflow_q.append(np.zeros(stepper.nq))
+        for t_out in times:
+            stepper.advance(t_out, each_step)
+            h, R, _ = stepper.state
+            result.frames["h"].append(h.copy())
+            result.frames["R"].append(R.copy())
+            if writer is not None:
+                writer.write(stepper.t, h, R)
+        bar.done()
+        h, R, q = stepper.state
+        poured_total = _poured(surf, result) if surf.source is not None else 0.0
+        mass = surf.mass(h, R)
+        balance = (mass + float(np.sum(q)) - poured_total - mass0) / max(mass0 + poured_total, 1e-300)
+        Rmax = max(float(np.max(np.abs(np.array(result.frames["R"])), initial=0.0)), 1e-300)
+        result.summary = {
+            "scene": sc.name, "dimension": 2, "triangles": surf.nR, "vertices": surf.nh,
+            "steps": stepper.steps, "t_final": stepper.t, "wall_s": time.perf_counter() - wall0,
+            "mass_initial": mass0, "mass_final": mass, "poured": poured_total,
+            "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
+            "mass_balance_rel": balance, "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
+            "mesh_quality": quality, "events": events, "times": times,
+        }
+        if folder is not None:
+            if writer is not None:
+                writer.close()
+            _write_outputs(folder.path, result, surf, mesh, tags)
+            result.out_dir = folder.commit()
+            folder = None
+        return result
+    finally:
+        if folder is not None:
+            folder.discard()
+
+
+def _points(P, delta_of) -> dict:
+    x, y = P[:, 0], P[:, 1]
+    return {"x": x, "y": y, "r": np.hypot(x, y), "delta": delta_of(P)}
+
+
+def _poured(surf, result) -> float:
+    """∫∫ f dx dt by the trapezoidal rule on the steps (exact for a source constant in time)."""
+    t = np.asarray(result.outflow_t)
+    rates = [float(surf.areas_R @ surf.source(tt)) for tt in (t[0], t[-1])]
+    if rates[0] == rates[1]:
+        return rates[0] * (t[-1] - t[0])
+    vals = np.array([float(surf.areas_R @ surf.source(tt)) for tt in t])
+    return float(np.trapz(vals, t) if hasattr(np, "trapz") else np.trapezoid(vals, t))
+
+
+def _write_outputs(path: Path, result: SurfaceResult, surf, mesh, tags) -> None:
+    from . import compat, io
+
+    io.write_json(path / "summary.json", result.summary)
+    t = np.asarray(result.outflow_t)
+    q = np.asarray(result.outflow_q)
+    keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), result.scene.output.records)).astype(int))
+    names = [surf.sides.names[k] for k in surf.sides.open_tags]
+    with open(path / "outflow.csv", "w") as fh:
+        fh.write(",".join(["t"] + [f"outflow_{n}" for n in names]) + "\n")
+        for i in keep:
+            fh.write(",".join([repr(float(t[i]))] + [repr(float(v)) for v in q[i]]) + "\n")
+    compat.write_xdmf_mesh_tags(str(path / "table.xdmf"), mesh, tags)
+
+
+class SurfaceXDMF:
+    """fields.xdmf + fields.h5 for ParaView: h on the vertices, R, |∇h| and Q(R)s on the triangles.
+
+    P1 h is written as node data and the P0 fields as cell data, so nothing is averaged."""
+
+    def __init__(self, path: Path, surf):
+        import h5py
+
+        self.path, self.surf = Path(path), surf
+        self.h5name = self.path.with_suffix(".h5").name
+        self.h5 = h5py.File(self.path.with_suffix(".h5"), "w")
+        X = np.zeros((surf.nh, 3))
+        X[:, :2] = surf.X
+        self.h5["mesh/geometry"] = X
+        self.h5["mesh/topology"] = surf.cells_h.astype(np.int64)
+        self.frames: list[tuple[float, int]] = []
+
+    def write(self, t: float, h, R) -> None:
+        surf = self.surf
+        k = len(self.frames)
+        surf.h.x.array[:] = h
+        surf.R.x.array[:] = R
+        cf = surf.cell_fields()
+        g = self.h5.create_group(f"frame{k}")
+        g["h"] = np.asarray(h, float)
+        g["R"] = np.asarray(R, float)[surf.cells_R]
+        g["slope"] = cf["slope"].x.array[surf.cells_R]
+        flux = cf["flux"].x.array.reshape(-1, 2)[surf.cells_R]
+        g["flux"] = np.hstack([flux, np.zeros((len(flux), 1))])
+        self.frames.append((float(t), k))
+        self.h5.flush()
+        self._write_xml()
+
+    def _write_xml(self) -> None:
+        s = self.surf
+        n, c = s.nh, s.nR
+        grids = []
+        for t, k in self.frames:
+            attrs = "".join(
+                f'<Attribute Name="{name}" AttributeType="{kind}" Center="{center}">'
+                f'<DataItem Dimensions="{dims}" NumberType="Float" Precision="8" Format="HDF">'
+                f"{self.h5name}:/frame{k}/{name}</DataItem></Attribute>"
+                for name, kind, center, dims in (("h", "Scalar", "Node", n), ("R", "Scalar", "Cell", c),
+                                                 ("slope", "Scalar", "Cell", c),
+                                                 ("flux", "Vector", "Cell", f"{c} 3")))
+            grids.append(
+                f'<Grid Name="heap" GridType="Uniform"><Time Value="{t!r}"/>'
+                f'<Topology TopologyType="Triangle" NumberOfElements="{c}">'
+                f'<DataItem Dimensions="{c} 3" NumberType="Int" Precision="8" Format="HDF">'
+                f"{self.h5name}:/mesh/topology</DataItem></Topology>"
+                f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" '
+                f'Format="HDF">{self.h5name}:/mesh/geometry</DataItem></Geometry>{attrs}</Grid>')
+        xml = ('<?xml version="1.0"?>\n<Xdmf Version="3.0"><Domain>'
+               '<Grid Name="fields" GridType="Collection" CollectionType="Temporal">'
+               + "\n".join(grids) + "</Grid></Domain></Xdmf>\n")
+        self.path.write_text(xml)
+
+    def close(self) -> None:
+        self.h5.close()

@@ -1,0 +1,368 @@
+r"""The heap on a table: h(x, y, t) and R(x, y, t) on unstructured triangles.
+
+The model (small slopes, fem.model for Q, v and E; θ_n the neutral slope, f a source)::
+
+    ∂h/∂t = −E(R) (|∇h| − θ_n)
+    ∂R/∂t + ∇·(Q(R) s) = E(R) (|∇h| − θ_n) + f,        s = −∇h / |∇h|
+
+With h = θ_n x + h̃ on an interval, rising in +x, this is the open cell of the paper.
+
+The static heap: a monotone Hamiltonian on the vertices
+--------------------------------------------------------
+The h equation is Hamilton–Jacobi, H(p) = E(|p| − θ_n), convex in p.  For a frozen E
+its viscosity solution is the Hopf–Lax formula h(x, t + τ) = min_{|y−x| ≤ Eτ} h(y, t) + Eθ_nτ:
+an erosion by a disc.  Ridges (concave kinks) are where characteristics meet, so they stay
+sharp and in place; valleys open into flats.  A plain Galerkin |∇h| keeps valleys as kinks
+and is not convergent there.
+
+h is continuous P1 (its vertex values), and |∇h| at vertex i is the steepest descent of the
+P1 interpolant over the triangles around i,
+
+    Ĥ_i = max(0, max_{T ∋ i} max_{d ∈ sector_T(i), |d| = 1} (−∇h_T · d)),
+
+(the inner maximum is |∇h_T| when −∇h_T points into T's sector at i, else the larger of
+the two edge slopes (h_i − h_j)/|x_i − x_j|).  This is the Hopf–Lax formula on the 1-ring: it
+is consistent (the sectors of an interior vertex cover every direction), and monotone, since
+Ĥ_i rises with h_i and falls with every neighbour (Barth–Sethian / Abgrall's class), so with
+explicit Euler steps of E Δt ≤ the smallest altitude it converges to the viscosity solution
+(Barles–Souganidis).  At a wall the sectors cover only the table: grains cannot descend
+through a wall.  Open-edge vertices keep h = 0.
+
+The rolling layer: upwind DG-P0 assembled from UFL
+---------------------------------------------------
+R is piecewise constant and s is the regularised direction of the P1 heap,
+s = −∇h / (|∇h|² + ε²)^{1/2} with ε = 10⁻³ θ_n (|s| differs from 1 by less than 5·10⁻⁵ wherever
+|∇h| > θ_n/10).  The facet flux is upwind with a direction that jumps across the facet:
+each side sends out what its own direction carries out,
+
+    F = Q(R⁺) max(s⁺·n⁺, 0) + Q(R⁻) min(s⁻·n⁺, 0),
+
+so nothing crosses a ridge (both sides flow away from it) and a valley collects from both
+sides.  F rises with R⁺ and falls with R⁻: with SSP Runge–Kutta under the CFL bound the
+layer stays ≥ 0.  Open edges let Q(R) max(s·n, 0) out; walls let nothing through.
+
+The exchange and the balance
+----------------------------
+Vertex i erodes m_i E (Ĥ_i − θ_n) where Ĥ_i > θ_n and deposits m_i E (θ_n − Ĥ_i) where
+Ĥ_i < θ_n (m_i = ∫φ_i, the lumped mass), with E = E(R̄_i), R̄_i the area-weighted mean layer of
+the triangles at i.  The triangles at i pay for the deposition in proportion to |T| R_T: an
+empty triangle gives nothing, so R stays ≥ 0.  The eroded grains go to the triangles at i in
+proportion to |T| (saturated: erosion starts on R = 0) or to |T| R_T (interpolated, where E(0) = 0:
+a triangle with R = 0 gets nothing but what rolls into it, so the dead zone R ≡ 0 is exact).  So
+
+    d/dt [Σ_i m_i h_i + Σ_T |T| R_T] = −outflow + ∫f     (to round-off).
+
+The saturated law holds for R ≫ ξ' only; at R = 0 it would deposit grains that are not there.
+Its deposition is switched off linearly below one grain, E = v_uh min(1, R̄_i/d).  A triangle
+then loses at most v_uh θ_n R_T/d per unit time (ξ' in place of d for the interpolated law),
+and the step bound keeps R_T ≥ 0.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import ufl
+from mpi4py import MPI
+
+from . import compat
+from .errors import SceneError
+from .model import InterpolatedExchange, Model, SaturatedExchange
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SurfaceModel:
+    """A model of fem.model on a table: plus the neutral slope θ_n and the direction's ε/θ_n."""
+
+    model: Model
+    theta_n: float
+    epsilon: float = 1e-3          # s = −∇h/(|∇h|² + (εθ_n)²)^{1/2}
+
+    @property
+    def deposit_scale(self) -> float:
+        """The layer below which deposition is switched off linearly: d (saturated), ξ' (interpolated)."""
+        ex = self.model.exchange
+        if isinstance(ex, InterpolatedExchange):
+            return ex.xi_prime
+        return getattr(self.model.velocity, "d", 1.0)
+
+
+# -- the monotone Hamiltonian (compiled) ---------------------------------------------------
+@numba.njit(cache=True)
+def steepest_descent(X, cells, h, out):
+    """out[i] ← Ĥ_i, the 1-ring Hopf–Lax steepest descent of the P1 field h (see module doc)."""
+    out[:] = 0.0
+    for c in range(cells.shape[0]):
+        a, b, e = cells[c, 0], cells[c, 1], cells[c, 2]
+        x0, y0 = X[a, 0], X[a, 1]
+        x1, y1 = X[b, 0] - x0, X[b, 1] - y0
+        x2, y2 = X[e, 0] - x0, X[e, 1] - y0
+        det = x1 * y2 - x2 * y1
+        d1, d2 = h[b] - h[a], h[e] - h[a]
+        gx = (d1 * y2 - d2 * y1) / det
+        gy = (x1 * d2 - x2 * d1) / det
+        for k in range(3):
+            i = cells[c, k]
+            j = cells[c, (k + 1) % 3]
+            l = cells[c, (k + 2) % 3]
+            ux, uy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
+            wx, wy = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1]
+            lu = math.sqrt(ux * ux + uy * uy)
+            lw = math.sqrt(wx * wx + wy * wy)
+            val = max((h[i] - h[j]) / lu, (h[i] - h[l]) / lw)
+            dx, dy = -gx, -gy
+            cu = ux * dy - uy * dx           # u × d
+            cw = dx * wy - dy * wx           # d × w
+            orient = ux * wy - uy * wx
+            if cu * orient >= 0.0 and cw * orient >= 0.0:     # −∇h_T points into the sector
+                g = math.sqrt(gx * gx + gy * gy)
+                if g > val:
+                    val = g
+            if val > out[i]:
+                out[i] = val
+
+
+@numba.njit(cache=True)
+def exchange_to_cells(cells, areas, R, Rbar, lumped, erosion, deposition, uniform_erosion, out):
+    """out[c] ← the exchange source of triangle c (per unit area) from the vertex rates.
+
+    Vertex i erodes m_i·erosion[i] and deposits m_i·deposition[i] per unit time.  Deposition is
+    taken from the triangles at i in proportion to |T| R_T, so an empty triangle gives nothing;
+    erosion is given in proportion to |T| (saturated: it starts on R = 0) or to |T| R_T
+    (interpolated: R ≡ 0 gets nothing, the dead zone).  Σ_T |T| out_T = Σ_i m_i (erosion_i − deposition_i).
+    """
+    for c in range(cells.shape[0]):
+        r = max(R[c], 0.0)
+        total = 0.0
+        for k in range(3):
+            i = cells[c, k]
+            share = r / Rbar[i] if Rbar[i] > 0.0 else 0.0
+            total += (erosion[i] if uniform_erosion else erosion[i] * share) / 3.0
+            total -= deposition[i] * share / 3.0
+        out[c] = total
+
+
+@numba.njit(cache=True)
+def vertex_layers(cells, areas, R, mean_out, min_out, weight):
+    """mean_out[i] ← area-weighted mean of max(R, 0) over the triangles at i; min_out[i] ← their minimum."""
+    mean_out[:] = 0.0
+    weight[:] = 0.0
+    min_out[:] = np.inf
+    for c in range(cells.shape[0]):
+        r = max(R[c], 0.0)
+        for k in range(3):
+            i = cells[c, k]
+            mean_out[i] += areas[c] * r
+            weight[i] += areas[c]
+            if r < min_out[i]:
+                min_out[i] = r
+    for i in range(mean_out.shape[0]):
+        if weight[i] > 0:
+            mean_out[i] /= weight[i]
+
+
+@numba.njit(cache=True)
+def open_outflow(X, cells_h, h, R, bcell, bnormal, blength, bside, eps, c, delta, alpha, positive, out):
+    """out[k] ← Σ over side k's facets of Q(R_T) max(s_T·n, 0) |e|: the outflow rate of each open side."""
+    out[:] = 0.0
+    for f in range(bcell.shape[0]):
+        cell = bcell[f]
+        a, b, e = cells_h[cell, 0], cells_h[cell, 1], cells_h[cell, 2]
+        x1, y1 = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
+        x2, y2 = X[e, 0] - X[a, 0], X[e, 1] - X[a, 1]
+        det = x1 * y2 - x2 * y1
+        d1, d2 = h[b] - h[a], h[e] - h[a]
+        gx = (d1 * y2 - d2 * y1) / det
+        gy = (x1 * d2 - x2 * d1) / det
+        norm = math.sqrt(gx * gx + gy * gy + eps * eps)
+        sn = -(gx * bnormal[f, 0] + gy * bnormal[f, 1]) / norm
+        if sn > 0.0:
+            r = max(R[cell], 0.0) if positive else R[cell]
+            q = c * ((r + delta) ** (alpha + 1.0) - delta ** (alpha + 1.0)) / (alpha + 1.0)
+            out[bside[f]] += q * sn * blength[f]
+
+
+@dataclass(frozen=True)
+class Sides:
+    """The named sides of a table: facet tag → (name, open?)."""
+
+    names: dict
+    open: dict
+
+    @property
+    def open_tags(self) -> list[int]:
+        return [t for t, o in self.open.items() if o]
+
+
+class Surface:
+    """The discretisation of one table: spaces, the compiled forms and the compiled kernels.
+
+    State: h at the P1 vertices, R on the triangles (P0).  `rates` fills dh/dt and dR/dt.
+    """
+
+    def __init__(self, mesh, facet_tags, sides: Sides, smodel: SurfaceModel, source=None):
+        if mesh.comm.size > 1:
+            raise SceneError("2-D tables run on one rank for now (the vertex Hamiltonian needs a "
+                             "max-reduction over shared vertices); run without mpirun")
+        self.mesh, self.facet_tags, self.sides, self.smodel = mesh, facet_tags, sides, smodel
+        m = smodel.model
+        self.Vh = compat.space_on(mesh, "CG", 1)
+        self.VR = compat.space_on(mesh, "DG", 0)
+        self.h = compat.function(self.Vh, "h")
+        self.R = compat.function(self.VR, "R")
+        self.exch = compat.function(self.VR, "exchange")       # the R source of the exchange (P0)
+        self.f = compat.function(self.VR, "source")
+        self.X = np.ascontiguousarray(self.Vh.tabulate_dof_coordinates()[:, :2])
+        ncells = compat.owned_cells(mesh)
+        self.cells_h = np.ascontiguousarray(compat.cell_dofs(self.Vh, ncells), dtype=np.int64)
+        self.cells_R = np.ascontiguousarray(compat.cell_dofs(self.VR, ncells)[:, 0], dtype=np.int64)
+        self.nh, self.nR = len(self.X), ncells
+        # open-edge vertices hold h = 0
+        import dolfinx.fem as dfem
+        open_facets = np.concatenate([facet_tags.find(t) for t in sides.open_tags]) if sides.open_tags \
+            else np.zeros(0, np.int32)
+        mesh.topology.create_connectivity(1, 2)
+        self.fixed = np.asarray(dfem.locate_dofs_topological(self.Vh, 1, open_facets.astype(np.int32)),
+                                dtype=np.int64)
+        w = ufl.TestFunction(self.Vh)
+        self.lumped = compat.assemble_vector_array(compat.compile_form(w * ufl.dx))[: self.nh]
+        wR = ufl.TestFunction(self.VR)
+        areas = compat.assemble_vector_array(compat.compile_form(wR * ufl.dx))[: self.nR]
+        self.areas_R = areas                                  # by R dof
+        self.areas_cell = np.ascontiguousarray(areas[self.cells_R])
+        self._mean = np.zeros(self.nh)
+        self._min = np.zeros(self.nh)
+        self._wt = np.zeros(self.nh)
+        self._H = np.zeros(self.nh)
+        self._Rcell = np.zeros(self.nR)
+        self._exch_cell = np.zeros(self.nR)
+        self.flux_forms = self._forms(wR)
+        self.source = source
+        # step bounds: altitudes (the h scheme) and perimeter/area (the P0 transport)
+        xc = self.X[self.cells_h]
+        e = [np.linalg.norm(xc[:, (k + 1) % 3] - xc[:, (k + 2) % 3], axis=1) for k in range(3)]
+        area_c = self.areas_cell
+        self.min_altitude = float(np.min(2 * area_c / np.maximum(np.maximum(e[0], e[1]), e[2])))
+        self.area_over_perimeter = float(np.min(area_c / (e[0] + e[1] + e[2])))
+        self.d_deposit = smodel.deposit_scale
+        self._positive = float(m.exchange_rate(0.0)) == 0.0
+        self._uniform_erosion = not self._positive             # saturated: erosion starts on R = 0
+        self._boundary = self._open_facets()
+
+    # -- forms ----------------------------------------------------------------------------
+    def direction(self):
+        eps = self.smodel.epsilon * self.smodel.theta_n
+        g = ufl.grad(self.h)
+        return -g / ufl.sqrt(ufl.dot(g, g) + eps * eps)
+
+    def _forms(self, wR):
+        m = self.smodel.model
+        R, n = self.R, ufl.FacetNormal(self.mesh)
+        positive = float(m.exchange_rate(0.0)) == 0.0
+        Rp = ufl.max_value(R, 0.0) if positive else R
+        Q = m.flux
+        s = self.direction()
+        sn_p = ufl.dot(s("+"), n("+"))
+        sn_m = ufl.dot(s("-"), n("+"))
+        F = Q(Rp("+")) * ufl.max_value(sn_p, 0.0) + Q(Rp("-")) * ufl.min_value(sn_m, 0.0)
+        ds = compat.ds_measure(self.mesh, self.facet_tags)
+        rhs = -F * (wR("+") - wR("-")) * ufl.dS + (self.exch + self.f) * wR * ufl.dx
+        for t in self.sides.open_tags:
+            rhs = rhs - Q(Rp) * ufl.max_value(ufl.dot(s, n), 0.0) * wR * ds(t)
+        self.rhs_R = compat.compile_form(rhs)
+        self.outflow_forms = {t: compat.compile_form(Q(Rp) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
+                              for t in self.sides.open_tags}        # the reference of open_outflow (tests)
+        self.slope_expr = ufl.sqrt(ufl.dot(ufl.grad(self.h), ufl.grad(self.h)))
+        self.flux_expr = Q(Rp) * s
+        return rhs
+
+    # -- the right-hand side ----------------------------------------------------------------
+    def exchange(self, h: np.ndarray, R: np.ndarray, dh: np.ndarray) -> None:
+        """dh ← dh/dt at the vertices (0 on open edges); self.exch ← the R source on the triangles."""
+        m, theta_n = self.smodel.model, self.smodel.theta_n
+        steepest_descent(self.X, self.cells_h, h, self._H)
+        self._Rcell[:] = R[self.cells_R]
+        vertex_layers(self.cells_h, self.areas_cell, self._Rcell, self._mean, self._min, self._wt)
+        excess = self._H - theta_n
+        if isinstance(m.exchange, SaturatedExchange):
+            E_ero = m.exchange.v_uh
+            E_dep = m.exchange.v_uh * np.minimum(1.0, self._mean / self.d_deposit)
+        else:
+            E_ero = E_dep = m.exchange_rate(self._mean)
+        ero = np.where(excess > 0.0, E_ero * excess, 0.0)
+        dep = np.where(excess < 0.0, -E_dep * excess, 0.0)
+        ero[self.fixed] = 0.0
+        dep[self.fixed] = 0.0
+        dh[:] = dep - ero
+        exchange_to_cells(self.cells_h, self.areas_cell, self._Rcell, self._mean, self.lumped, ero, dep,
+                          self._uniform_erosion, self._exch_cell)
+        self.exch.x.array[self.cells_R] = self._exch_cell
+
+    def rates(self, t: float, h: np.ndarray, R: np.ndarray, dh: np.ndarray, dR: np.ndarray,
+              outflow: np.ndarray | None = None) -> None:
+        """dh/dt and dR/dt of the state (h, R); the outflow rate of each open side if asked."""
+        self.h.x.array[:] = h
+        self.R.x.array[:] = R
+        self.exchange(h, R, dh)
+        if self.source is not None:
+            self.f.x.array[:] = self.source(t)
+        b = compat.assemble_vector_array(self.rhs_R)
+        dR[:] = b[: self.nR] / self.areas_R
+        if outflow is not None:
+            c, delta, alpha = self.smodel.model.velocity.speed_law()
+            b = self._boundary
+            open_outflow(self.X, self.cells_h, h, self._Rcell, b["cell"], b["normal"], b["length"], b["side"],
+                         self.smodel.epsilon * self.smodel.theta_n, c, delta, alpha, self._positive, outflow)
+
+    def _open_facets(self) -> dict:
+        """Each open boundary facet: its cell (local index), outward unit normal, length and side number."""
+        mesh, tags = self.mesh, self.facet_tags
+        mesh.topology.create_connectivity(1, 2)
+        f2c = mesh.topology.connectivity(1, 2)
+        cellv = compat.cell_vertex_coordinates(mesh)
+        rows = {"cell": [], "normal": [], "length": [], "side": []}
+        for k, t in enumerate(self.sides.open_tags):
+            facets = tags.find(t)
+            ends = compat.facet_vertices(mesh, facets)
+            for f, (p, q) in zip(facets, ends):
+                cell = int(f2c.links(int(f))[0])
+                e = q - p
+                length = float(np.hypot(*e))
+                n = np.array([e[1], -e[0]]) / length
+                if np.dot(n, cellv[cell].mean(axis=0) - p) > 0:
+                    n = -n
+                rows["cell"].append(cell), rows["normal"].append(n), rows["length"].append(length)
+                rows["side"].append(k)
+        return {"cell": np.array(rows["cell"], dtype=np.int64),
+                "normal": np.array(rows["normal"], dtype=float).reshape(-1, 2),
+                "length": np.array(rows["length"], dtype=float), "side": np.array(rows["side"], dtype=np.int64)}
+
+    def stable_dt(self, R: np.ndarray) -> float:
+        """The forward-Euler bound of both monotone parts (transport, exchange, deposition)."""
+        m = self.smodel.model
+        Rmax = max(float(np.max(R, initial=0.0)), 0.0)
+        v = float(m.speed(Rmax))
+        E = m.exchange.max_rate()
+        transport = 1.0 / (v / self.area_over_perimeter + E * self.smodel.theta_n / self.d_deposit)
+        static = self.min_altitude / E
+        return min(transport, static)
+
+    # -- diagnostics -------------------------------------------------------------------------
+    def mass(self, h: np.ndarray, R: np.ndarray) -> float:
+        return float(self.lumped @ h + self.areas_R @ R)
+
+    def cell_fields(self) -> dict:
+        """|∇h| and the flux vector Q(R)s on the triangles (P0, after `rates` or a state load)."""
+        V = self.VR
+        Vv = compat.space_on(self.mesh, "DG", 0, shape=(2,)) if not hasattr(self, "_Vv") else self._Vv
+        self._Vv = Vv
+        slope = compat.function(V, "slope")
+        flux = compat.function(Vv, "flux")
+        compat.interpolate_expression(slope, self.slope_expr)
+        compat.interpolate_expression(flux, self.flux_expr)
+        return {"slope": slope, "flux": flux}

@@ -16,6 +16,8 @@ A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
     R0 = 0.0                 # a number or an expression of the same names
     source = 0.0             # f(x, y, t): grains poured per unit area and time
     [scheme]
+    degree = 0               # R in DG-P0 (monotone), or DG-P1 (vertex-based limiter)
+    direction = "vertex"     # s from the vertex-averaged ∇h (continuous P1), or "cell" (each triangle's ∇h)
     cfl = 0.9                # Δt = cfl × (the SSP coefficient) × the forward-Euler bound (fem.surface)
     epsilon = 1e-3           # the direction's regularisation, ε/θ_n
     [output]
@@ -55,6 +57,8 @@ class HeapSpec:
 
 @dataclass(frozen=True)
 class SurfaceScheme:
+    degree: int = 0
+    direction: str = "vertex"
     cfl: float = 0.9
     epsilon: float = 1e-3
 
@@ -287,6 +291,7 @@ class SurfaceStepper:
             self.ts.step()
             self.t = self.t + dt if self.t + dt < t_out else t_out
             self.steps += 1
+            self.surf.limit(self.X.getArray()[self.nh:self.nh + self.nR])
             h, R, _ = self.state
             Rmin = float(R.min(initial=0.0))
             self.min_R = min(self.min_R, Rmin)
@@ -324,7 +329,8 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
     try:
         mesh, tags, sides, delta_of = build_table(sc.table, comm)
         names = sc.names()
-        surf = Surface(mesh, tags, sides, sc.surface_model())
+        surf = Surface(mesh, tags, sides, sc.surface_model(), degree=sc.scheme.degree,
+                       direction=sc.scheme.direction)
         if not sides.open_tags and sc.heap.source in (0, 0.0):
             raise SceneError("the table has no open edge and the heap no source: nothing can move; "
                              "open a side (table.walls) or pour (heap.source)")
@@ -338,19 +344,14 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
                              "a heap has h ≥ 0")
         h0[surf.fixed] = 0.0
         centroids = Xv[surf.cells_h].mean(axis=1)
-        order = np.argsort(surf.cells_R)
         pts_c = _points(centroids, delta_of)
-        R0_cells = field_function(sc.heap.R0, "heap.R0", names)(pts_c)
-        if not np.all(np.isfinite(R0_cells)) or np.any(R0_cells < 0):
+        R0 = field_function(sc.heap.R0, "heap.R0", names)(_points(surf.R_points, delta_of))
+        if not np.all(np.isfinite(R0)) or np.any(R0 < 0):
             raise SceneError("heap.R0 must be finite and ≥ 0 everywhere")
-        R0 = np.empty(surf.nR)
-        R0[surf.cells_R] = R0_cells
         src_f = field_function(sc.heap.source, "heap.source", names, with_t=True)
         if not (isinstance(sc.heap.source, (int, float)) and sc.heap.source == 0):
-            def source(t, _pts=pts_c, _idx=surf.cells_R):
-                v = np.empty(surf.nR)
-                v[_idx] = src_f(_pts, t)
-                return v
+            def source(t, _pts=pts_c):
+                return src_f(_pts, t)
             test = source(0.0)
             if not np.all(np.isfinite(test)) or np.any(test < 0):
                 raise SceneError("heap.source must be finite and ≥ 0 (grains are poured, not taken)")
@@ -390,10 +391,10 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
         poured_total = _poured(surf, result) if surf.source is not None else 0.0
         mass = surf.mass(h, R)
         balance = (mass + float(np.sum(q)) - poured_total - mass0) / max(mass0 + poured_total, 1e-300)
-        Rmax = max(float(np.max(np.abs(np.array(result.frames["R"])), initial=0.0)), 1e-300)
+        Rmax = max(max(float(np.max(np.abs(R_), initial=0.0)) for R_ in result.frames["R"]), 1e-300)
         result.summary = {
-            "scene": sc.name, "dimension": 2, "triangles": surf.nR, "vertices": surf.nh,
-            "steps": stepper.steps, "t_final": stepper.t, "wall_s": time.perf_counter() - wall0,
+            "scene": sc.name, "dimension": 2, "triangles": surf.ncells, "vertices": surf.nh,
+            "dofs_R": surf.nR, "steps": stepper.steps, "t_final": stepper.t, "wall_s": time.perf_counter() - wall0,
             "mass_initial": mass0, "mass_final": mass, "poured": poured_total,
             "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
             "mass_balance_rel": balance, "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
@@ -419,10 +420,10 @@ def _points(P, delta_of) -> dict:
 def _poured(surf, result) -> float:
     """∫∫ f dx dt by the trapezoidal rule on the steps (exact for a source constant in time)."""
     t = np.asarray(result.outflow_t)
-    rates = [float(surf.areas_R @ surf.source(tt)) for tt in (t[0], t[-1])]
+    rates = [float(surf.areas_cell @ surf.source(tt)) for tt in (t[0], t[-1])]
     if rates[0] == rates[1]:
         return rates[0] * (t[-1] - t[0])
-    vals = np.array([float(surf.areas_R @ surf.source(tt)) for tt in t])
+    vals = np.array([float(surf.areas_cell @ surf.source(tt)) for tt in t])
     return float(np.trapz(vals, t) if hasattr(np, "trapz") else np.trapezoid(vals, t))
 
 
@@ -444,7 +445,8 @@ def _write_outputs(path: Path, result: SurfaceResult, surf, mesh, tags) -> None:
 class SurfaceXDMF:
     """fields.xdmf + fields.h5 for ParaView: h on the vertices, R, |∇h| and Q(R)s on the triangles.
 
-    P1 h is written as node data and the P0 fields as cell data, so nothing is averaged."""
+    P1 h is written as node data and the P0 fields as cell data, so nothing is averaged; a DG-P1
+    layer is written as its triangle means (the conserved quantity)."""
 
     def __init__(self, path: Path, surf):
         import h5py
@@ -466,9 +468,9 @@ class SurfaceXDMF:
         cf = surf.cell_fields()
         g = self.h5.create_group(f"frame{k}")
         g["h"] = np.asarray(h, float)
-        g["R"] = np.asarray(R, float)[surf.cells_R]
-        g["slope"] = cf["slope"].x.array[surf.cells_R]
-        flux = cf["flux"].x.array.reshape(-1, 2)[surf.cells_R]
+        g["R"] = surf.cell_means(np.asarray(R, float))          # the triangle means (conservative)
+        g["slope"] = cf["slope"].x.array[surf.cells_0]
+        flux = cf["flux"].x.array.reshape(-1, 2)[surf.cells_0]
         g["flux"] = np.hstack([flux, np.zeros((len(flux), 1))])
         self.frames.append((float(t), k))
         self.h5.flush()

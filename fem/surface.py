@@ -148,6 +148,30 @@ def exchange_to_cells(cells, areas, R, Rbar, lumped, erosion, deposition, unifor
 
 
 @numba.njit(cache=True)
+def vertex_gradients(X, cells, areas, h, out, weight):
+    """out[i] ← the area-weighted mean of the P1 gradients of h over the triangles at vertex i."""
+    out[:] = 0.0
+    weight[:] = 0.0
+    for c in range(cells.shape[0]):
+        a, b, e = cells[c, 0], cells[c, 1], cells[c, 2]
+        x1, y1 = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
+        x2, y2 = X[e, 0] - X[a, 0], X[e, 1] - X[a, 1]
+        det = x1 * y2 - x2 * y1
+        d1, d2 = h[b] - h[a], h[e] - h[a]
+        gx = (d1 * y2 - d2 * y1) / det
+        gy = (x1 * d2 - x2 * d1) / det
+        for k in range(3):
+            i = cells[c, k]
+            out[i, 0] += areas[c] * gx
+            out[i, 1] += areas[c] * gy
+            weight[i] += areas[c]
+    for i in range(out.shape[0]):
+        if weight[i] > 0:
+            out[i, 0] /= weight[i]
+            out[i, 1] /= weight[i]
+
+
+@numba.njit(cache=True)
 def vertex_layers(cells, areas, R, mean_out, min_out, weight):
     """mean_out[i] ← area-weighted mean of max(R, 0) over the triangles at i; min_out[i] ← their minimum."""
     mean_out[:] = 0.0
@@ -167,24 +191,33 @@ def vertex_layers(cells, areas, R, mean_out, min_out, weight):
 
 
 @numba.njit(cache=True)
-def open_outflow(X, cells_h, h, R, bcell, bnormal, blength, bside, eps, c, delta, alpha, positive, out):
-    """out[k] ← Σ over side k's facets of Q(R_T) max(s_T·n, 0) |e|: the outflow rate of each open side."""
-    out[:] = 0.0
-    for f in range(bcell.shape[0]):
-        cell = bcell[f]
-        a, b, e = cells_h[cell, 0], cells_h[cell, 1], cells_h[cell, 2]
-        x1, y1 = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
-        x2, y2 = X[e, 0] - X[a, 0], X[e, 1] - X[a, 1]
-        det = x1 * y2 - x2 * y1
-        d1, d2 = h[b] - h[a], h[e] - h[a]
-        gx = (d1 * y2 - d2 * y1) / det
-        gy = (x1 * d2 - x2 * d1) / det
-        norm = math.sqrt(gx * gx + gy * gy + eps * eps)
-        sn = -(gx * bnormal[f, 0] + gy * bnormal[f, 1]) / norm
-        if sn > 0.0:
-            r = max(R[cell], 0.0) if positive else R[cell]
-            q = c * ((r + delta) ** (alpha + 1.0) - delta ** (alpha + 1.0)) / (alpha + 1.0)
-            out[bside[f]] += q * sn * blength[f]
+def limit_vertex_based(cells_h, cells_R, R, means, lo, hi):
+    """Kuzmin's vertex-based limiter of a DG-P1 layer, in place: each triangle's vertex values are
+    pulled towards its mean until they lie within the means of the triangles at that vertex.  Means
+    are kept (conservative), and a layer of non-negative means stays non-negative."""
+    lo[:] = np.inf
+    hi[:] = -np.inf
+    for c in range(cells_h.shape[0]):
+        m = (R[cells_R[c, 0]] + R[cells_R[c, 1]] + R[cells_R[c, 2]]) / 3.0
+        means[c] = m
+        for k in range(3):
+            i = cells_h[c, k]
+            lo[i] = min(lo[i], m)
+            hi[i] = max(hi[i], m)
+    for c in range(cells_h.shape[0]):
+        m = means[c]
+        alpha = 1.0
+        for k in range(3):
+            i = cells_h[c, k]
+            d = R[cells_R[c, k]] - m
+            if d > 1e-300:
+                alpha = min(alpha, (hi[i] - m) / d)
+            elif d < -1e-300:
+                alpha = min(alpha, (lo[i] - m) / d)
+        if alpha < 1.0:
+            for k in range(3):
+                j = cells_R[c, k]
+                R[j] = m + alpha * (R[j] - m)
 
 
 @dataclass(frozen=True)
@@ -202,26 +235,42 @@ class Sides:
 class Surface:
     """The discretisation of one table: spaces, the compiled forms and the compiled kernels.
 
-    State: h at the P1 vertices, R on the triangles (P0).  `rates` fills dh/dt and dR/dt.
+    State: h at the P1 vertices, R on the triangles (DG-P0, or DG-P1 with the vertex-based
+    limiter).  `rates` fills dh/dt and dR/dt.
     """
 
-    def __init__(self, mesh, facet_tags, sides: Sides, smodel: SurfaceModel, source=None):
+    def __init__(self, mesh, facet_tags, sides: Sides, smodel: SurfaceModel, source=None, degree: int = 0,
+                 direction: str = "vertex"):
         if mesh.comm.size > 1:
             raise SceneError("2-D tables run on one rank for now (the vertex Hamiltonian needs a "
                              "max-reduction over shared vertices); run without mpirun")
+        if degree not in (0, 1):
+            raise SceneError(f"scheme.degree of a 2-D scene is 0 or 1, got {degree}")
         self.mesh, self.facet_tags, self.sides, self.smodel = mesh, facet_tags, sides, smodel
+        self.degree = degree
         m = smodel.model
         self.Vh = compat.space_on(mesh, "CG", 1)
-        self.VR = compat.space_on(mesh, "DG", 0)
+        self.VR = compat.space_on(mesh, "DG", degree)
+        self.V0 = compat.space_on(mesh, "DG", 0)
         self.h = compat.function(self.Vh, "h")
+        if direction not in ("vertex", "cell"):
+            raise SceneError(f"scheme.direction is 'vertex' or 'cell', got {direction!r}")
+        self.continuous_direction = direction == "vertex"
+        if self.continuous_direction:
+            self.Vg = compat.space_on(mesh, "CG", 1, shape=(2,))
+            self.grad_h = compat.function(self.Vg, "grad_h")
+            self._gw = np.zeros(len(self.Vh.tabulate_dof_coordinates()))
         self.R = compat.function(self.VR, "R")
-        self.exch = compat.function(self.VR, "exchange")       # the R source of the exchange (P0)
-        self.f = compat.function(self.VR, "source")
+        self.exch = compat.function(self.V0, "exchange")       # the R source of the exchange (P0)
+        self.f = compat.function(self.V0, "source")
         self.X = np.ascontiguousarray(self.Vh.tabulate_dof_coordinates()[:, :2])
         ncells = compat.owned_cells(mesh)
+        self.ncells = ncells
         self.cells_h = np.ascontiguousarray(compat.cell_dofs(self.Vh, ncells), dtype=np.int64)
-        self.cells_R = np.ascontiguousarray(compat.cell_dofs(self.VR, ncells)[:, 0], dtype=np.int64)
-        self.nh, self.nR = len(self.X), ncells
+        self.cells_R = np.ascontiguousarray(compat.cell_dofs(self.VR, ncells), dtype=np.int64)
+        self.cells_0 = np.ascontiguousarray(compat.cell_dofs(self.V0, ncells)[:, 0], dtype=np.int64)
+        self.nh, self.nR = len(self.X), self.cells_R.size
+        self.R_points = self.VR.tabulate_dof_coordinates()[:, :2]
         # open-edge vertices hold h = 0
         import dolfinx.fem as dfem
         open_facets = np.concatenate([facet_tags.find(t) for t in sides.open_tags]) if sides.open_tags \
@@ -230,20 +279,27 @@ class Surface:
         self.fixed = np.asarray(dfem.locate_dofs_topological(self.Vh, 1, open_facets.astype(np.int32)),
                                 dtype=np.int64)
         w = ufl.TestFunction(self.Vh)
-        self.lumped = compat.assemble_vector_array(compat.compile_form(w * ufl.dx))[: self.nh]
-        wR = ufl.TestFunction(self.VR)
-        areas = compat.assemble_vector_array(compat.compile_form(wR * ufl.dx))[: self.nR]
-        self.areas_R = areas                                  # by R dof
-        self.areas_cell = np.ascontiguousarray(areas[self.cells_R])
+        self.lumped = compat.assemble_vector_array(compat.compile_form(w * ufl.dx))[: self.nh].copy()
+        w0 = ufl.TestFunction(self.V0)
+        areas = compat.assemble_vector_array(compat.compile_form(w0 * ufl.dx))[:ncells].copy()
+        self.areas_0 = areas                                  # by P0 dof
+        self.areas_cell = np.ascontiguousarray(areas[self.cells_0])
         self._mean = np.zeros(self.nh)
         self._min = np.zeros(self.nh)
         self._wt = np.zeros(self.nh)
         self._H = np.zeros(self.nh)
-        self._Rcell = np.zeros(self.nR)
-        self._exch_cell = np.zeros(self.nR)
-        self.flux_forms = self._forms(wR)
+        self._Rcell = np.zeros(ncells)
+        self._exch_cell = np.zeros(ncells)
+        self._lo, self._hi = np.zeros(self.nh), np.zeros(self.nh)
+        self._Rlim = np.zeros(self.nR)
+        if self.continuous_direction:
+            self._g = np.zeros((self.nh, 2))
+            # the vector space's nodes at the scalar dofs (the same cell-local order)
+            self._gdofs = np.zeros(self.nh, dtype=np.int64)
+            self._gdofs[self.cells_h] = compat.cell_dofs(self.Vg, ncells)
+        self._forms(ufl.TestFunction(self.VR))
         self.source = source
-        # step bounds: altitudes (the h scheme) and perimeter/area (the P0 transport)
+        # step bounds: altitudes (the h scheme) and area/perimeter (the transport; a third for DG-P1)
         xc = self.X[self.cells_h]
         e = [np.linalg.norm(xc[:, (k + 1) % 3] - xc[:, (k + 2) % 3], axis=1) for k in range(3)]
         area_c = self.areas_cell
@@ -252,12 +308,20 @@ class Surface:
         self.d_deposit = smodel.deposit_scale
         self._positive = float(m.exchange_rate(0.0)) == 0.0
         self._uniform_erosion = not self._positive             # saturated: erosion starts on R = 0
-        self._boundary = self._open_facets()
+
+    def cell_means(self, R: np.ndarray) -> np.ndarray:
+        """The mean layer of every triangle (local cell order)."""
+        return R[self.cells_R].mean(axis=1)
+
+    def limit(self, R: np.ndarray) -> None:
+        """The vertex-based limiter, in place (DG-P1; nothing for DG-P0)."""
+        if self.degree == 1:
+            limit_vertex_based(self.cells_h, self.cells_R, R, self._Rcell, self._lo, self._hi)
 
     # -- forms ----------------------------------------------------------------------------
     def direction(self):
         eps = self.smodel.epsilon * self.smodel.theta_n
-        g = ufl.grad(self.h)
+        g = self.grad_h if self.continuous_direction else ufl.grad(self.h)
         return -g / ufl.sqrt(ufl.dot(g, g) + eps * eps)
 
     def _forms(self, wR):
@@ -271,22 +335,22 @@ class Surface:
         sn_m = ufl.dot(s("-"), n("+"))
         F = Q(Rp("+")) * ufl.max_value(sn_p, 0.0) + Q(Rp("-")) * ufl.min_value(sn_m, 0.0)
         ds = compat.ds_measure(self.mesh, self.facet_tags)
-        rhs = -F * (wR("+") - wR("-")) * ufl.dS + (self.exch + self.f) * wR * ufl.dx
+        rhs = (Q(Rp) * ufl.dot(s, ufl.grad(wR)) * ufl.dx - F * (wR("+") - wR("-")) * ufl.dS
+               + (self.exch + self.f) * wR * ufl.dx)
         for t in self.sides.open_tags:
             rhs = rhs - Q(Rp) * ufl.max_value(ufl.dot(s, n), 0.0) * wR * ds(t)
         self.rhs_R = compat.compile_form(rhs)
         self.outflow_forms = {t: compat.compile_form(Q(Rp) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
-                              for t in self.sides.open_tags}        # the reference of open_outflow (tests)
+                              for t in self.sides.open_tags}
         self.slope_expr = ufl.sqrt(ufl.dot(ufl.grad(self.h), ufl.grad(self.h)))
         self.flux_expr = Q(Rp) * s
-        return rhs
 
     # -- the right-hand side ----------------------------------------------------------------
     def exchange(self, h: np.ndarray, R: np.ndarray, dh: np.ndarray) -> None:
         """dh ← dh/dt at the vertices (0 on open edges); self.exch ← the R source on the triangles."""
         m, theta_n = self.smodel.model, self.smodel.theta_n
         steepest_descent(self.X, self.cells_h, h, self._H)
-        self._Rcell[:] = R[self.cells_R]
+        self._Rcell[:] = self.cell_means(R)
         vertex_layers(self.cells_h, self.areas_cell, self._Rcell, self._mean, self._min, self._wt)
         excess = self._H - theta_n
         if isinstance(m.exchange, SaturatedExchange):
@@ -301,46 +365,32 @@ class Surface:
         dh[:] = dep - ero
         exchange_to_cells(self.cells_h, self.areas_cell, self._Rcell, self._mean, self.lumped, ero, dep,
                           self._uniform_erosion, self._exch_cell)
-        self.exch.x.array[self.cells_R] = self._exch_cell
+        self.exch.x.array[self.cells_0] = self._exch_cell
 
     def rates(self, t: float, h: np.ndarray, R: np.ndarray, dh: np.ndarray, dR: np.ndarray,
               outflow: np.ndarray | None = None) -> None:
         """dh/dt and dR/dt of the state (h, R); the outflow rate of each open side if asked."""
         self.h.x.array[:] = h
-        self.R.x.array[:] = R
-        self.exchange(h, R, dh)
+        if self.continuous_direction:
+            g = self.grad_h.x.array.reshape(-1, 2)
+            vertex_gradients(self.X, self.cells_h, self.areas_cell, h, self._g, self._gw)
+            g[self._gdofs] = self._g
+        Rl = self._Rlim
+        Rl[:] = R
+        self.limit(Rl)
+        self.R.x.array[:] = Rl
+        self.exchange(h, Rl, dh)
         if self.source is not None:
-            self.f.x.array[:] = self.source(t)
-        b = compat.assemble_vector_array(self.rhs_R)
-        dR[:] = b[: self.nR] / self.areas_R
+            self.f.x.array[self.cells_0] = self.source(t)
+        b = compat.assemble_vector_array(self.rhs_R)[: self.nR]
+        if self.degree == 0:
+            dR[self.cells_R[:, 0]] = b[self.cells_R[:, 0]] / self.areas_cell
+        else:                                   # the P1 mass block |T|/12 (I + 11ᵀ), inverted
+            bc = b[self.cells_R]
+            dR[self.cells_R] = (12.0 * bc - 3.0 * bc.sum(axis=1, keepdims=True)) / self.areas_cell[:, None]
         if outflow is not None:
-            c, delta, alpha = self.smodel.model.velocity.speed_law()
-            b = self._boundary
-            open_outflow(self.X, self.cells_h, h, self._Rcell, b["cell"], b["normal"], b["length"], b["side"],
-                         self.smodel.epsilon * self.smodel.theta_n, c, delta, alpha, self._positive, outflow)
-
-    def _open_facets(self) -> dict:
-        """Each open boundary facet: its cell (local index), outward unit normal, length and side number."""
-        mesh, tags = self.mesh, self.facet_tags
-        mesh.topology.create_connectivity(1, 2)
-        f2c = mesh.topology.connectivity(1, 2)
-        cellv = compat.cell_vertex_coordinates(mesh)
-        rows = {"cell": [], "normal": [], "length": [], "side": []}
-        for k, t in enumerate(self.sides.open_tags):
-            facets = tags.find(t)
-            ends = compat.facet_vertices(mesh, facets)
-            for f, (p, q) in zip(facets, ends):
-                cell = int(f2c.links(int(f))[0])
-                e = q - p
-                length = float(np.hypot(*e))
-                n = np.array([e[1], -e[0]]) / length
-                if np.dot(n, cellv[cell].mean(axis=0) - p) > 0:
-                    n = -n
-                rows["cell"].append(cell), rows["normal"].append(n), rows["length"].append(length)
-                rows["side"].append(k)
-        return {"cell": np.array(rows["cell"], dtype=np.int64),
-                "normal": np.array(rows["normal"], dtype=float).reshape(-1, 2),
-                "length": np.array(rows["length"], dtype=float), "side": np.array(rows["side"], dtype=np.int64)}
+            for k, t_ in enumerate(self.sides.open_tags):
+                outflow[k] = compat.assemble_scalar(self.outflow_forms[t_])
 
     def stable_dt(self, R: np.ndarray) -> float:
         """The forward-Euler bound of both monotone parts (transport, exchange, deposition)."""
@@ -349,16 +399,18 @@ class Surface:
         v = float(m.speed(Rmax))
         E = m.exchange.max_rate()
         transport = 1.0 / (v / self.area_over_perimeter + E * self.smodel.theta_n / self.d_deposit)
+        if self.degree == 1:
+            transport /= 3.0
         static = self.min_altitude / E
         return min(transport, static)
 
     # -- diagnostics -------------------------------------------------------------------------
     def mass(self, h: np.ndarray, R: np.ndarray) -> float:
-        return float(self.lumped @ h + self.areas_R @ R)
+        return float(self.lumped @ h + self.areas_cell @ self.cell_means(R))
 
     def cell_fields(self) -> dict:
         """|∇h| and the flux vector Q(R)s on the triangles (P0, after `rates` or a state load)."""
-        V = self.VR
+        V = self.V0
         Vv = compat.space_on(self.mesh, "DG", 0, shape=(2,)) if not hasattr(self, "_Vv") else self._Vv
         self._Vv = Vv
         slope = compat.function(V, "slope")

@@ -1,6 +1,7 @@
 """`fem view DIR` for a 2-D run: the heap and its rolling layer, from fields.h5 and outflow.csv.
 
-Top left, a map of R over the table at the last output time with contours of h; top right,
+Top left, a map of R over the table at the output time of the thickest layer, with contours
+of h; top right,
 the outflow rate of every open side against time; below, the heap h(x, y) as a 3-D surface
 at each output time (up to six), coloured by R.  With `animate`, the map of R with the
 contours of h over the output times.  DOLFINx is not imported.
@@ -88,8 +89,8 @@ def render(folder: Path, png: Path | None = None, animate: Path | None = None, f
     grid = fig.add_gridspec(2, len(k_show), height_ratios=[1.2, 1.0])
     top = grid[0, :].subgridspec(1, 2, width_ratios=[1.0, 1.2])
     ax_map = fig.add_subplot(top[0, 0])
-    last = len(fr.times) - 1
-    _draw_map(fig, ax_map, tri, fr, last)
+    busiest = int(np.argmax([float(np.max(R, initial=0.0)) for R in fr.R]))   # the frame of the thickest layer
+    _draw_map(fig, ax_map, tri, fr, busiest)
     ax_q = fig.add_subplot(top[0, 1])
     t, rates = read_outflow(folder)
     for name, q in rates.items():

@@ -44,10 +44,21 @@ def test_pvbatch_renders_a_2d_heap(tmp_path):
                          "heap": {"h0": "theta_max * delta"}, "output": {"times": ["0.5*t1", "t1"]}}, name="cone")
     heap.run(sc, out=out)
     png = tmp_path / "heap.png"
-    # rendering needs an X server: a virtual one (xvfb-run, from ./dev's packages)
-    xvfb = ["xvfb-run", "-a"] if shutil.which("xvfb-run") else []
-    proc = subprocess.run(xvfb + ["pvbatch", str(REPO / "tests" / "paraview_surface.py"), str(out), str(png)],
-                          env=cli_env(), capture_output=True, text=True, timeout=300)
+    # rendering needs an X server: a virtual one of our own (Xvfb, from ./dev's packages), which
+    # names its free display on a pipe once it is ready
+    env = cli_env()
+    xvfb = None
+    if shutil.which("Xvfb"):
+        xvfb = subprocess.Popen(["Xvfb", "-displayfd", "1", "-screen", "0", "640x480x24", "-nolisten", "tcp"],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        env["DISPLAY"] = ":" + xvfb.stdout.readline().strip()
+    try:
+        proc = subprocess.run(["pvbatch", str(REPO / "tests" / "paraview_surface.py"), str(out), str(png)],
+                              env=env, capture_output=True, text=True, timeout=300)
+    finally:
+        if xvfb is not None:
+            xvfb.terminate()
+            xvfb.wait(timeout=30)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "paraview surface ok" in proc.stdout
     import matplotlib.image as mpimg

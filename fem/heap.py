@@ -398,7 +398,7 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
             "mass_initial": mass0, "mass_final": mass, "poured": poured_total,
             "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
             "mass_balance_rel": balance, "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
-            "mesh_quality": quality, "events": events, "times": times,
+            "mesh_quality": quality, "events": events, "times": times, "complete": True,
         }
         if folder is not None:
             if writer is not None:

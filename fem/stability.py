@@ -1,8 +1,10 @@
 """`fem stability`: the stiff and extreme cases, each ending stable and accurate or stopped
 with a clear reason — never silent garbage.
 
-Every case is the paper's open cell (runs/open_cell.toml: DG-P1, SSP-RK3, CFL 0.5, 500
-cells) with a few values changed.  For each case the table has the verdict, the largest
+Every 1-D case is the paper's open cell (runs/open_cell.toml: DG-P1, SSP-RK3, CFL 0.5, 500
+cells) with a few values changed; the 2-D cases (`SURFACE_CASES`, serial) are small tables with
+the paper's saturated model: an L-shape's re-entrant corner, a valley, a wall, a steep heap and
+a tiny d, each judged by its balance, its sign and finite fields.  For each case the table has the verdict, the largest
 CFL met, min R, the mass-balance error, the largest frame error against the exact
 solution (where one exists) and the wall time.  Verdicts:
 
@@ -76,6 +78,71 @@ CASES = (
 )
 
 
+@dataclass(frozen=True)
+class SurfaceCase:
+    """A 2-D case: a small table (fem.heap) with the paper's saturated model unless changed."""
+
+    name: str
+    what: str
+    table: dict
+    heap: dict = field(default_factory=lambda: {"h0": "theta_max * delta"})
+    model: dict = field(default_factory=dict)
+    times: tuple = ("t1", "t2")
+    long: bool = False
+
+
+def _surface_model(**changes) -> dict:
+    return {"exchange": "saturated", "velocity": "linear", "v_uh": 3.0, "eta": 0.1, "theta_n": 0.5, **changes}
+
+
+SURFACE_CASES = (
+    SurfaceCase("2d-lshape-corner", "L-shaped open table: the flux concentrates at the re-entrant corner",
+                {"shape": "lshape", "size": [60.0], "cell_size": 3.0}),
+    SurfaceCase("2d-valley", "a valley between two heaps (ridges at |x| = 30, the valley at x = 0)",
+                {"shape": "rectangle", "size": [120.0, 30.0], "cell_size": 3.0, "walls": ["top", "bottom"]},
+                {"h0": "theta_max * min(delta, abs(x))"}),
+    SurfaceCase("2d-wall", "a heap against a wall (the top side), open elsewhere",
+                {"shape": "rectangle", "size": [60.0, 40.0], "cell_size": 2.0, "walls": ["top"]}),
+    SurfaceCase("2d-steep", "a steep cone, θ_max = 3θ_n", {"shape": "disc", "size": [30.0], "cell_size": 2.0},
+                model={"eta": 1.0}),
+    # the saturated deposition switch v_uh θ_n/d sets the step: 10³ times more steps (≈ 2 min)
+    SurfaceCase("2d-tiny-d", "a cone with d = 10⁻³ (Q ≈ ΓR²/2: slow thin layers)",
+                {"shape": "disc", "size": [30.0], "cell_size": 2.0}, model={"d": 1e-3}, long=True),
+)
+
+
+def run_surface_case(case: SurfaceCase, progress: bool = False) -> dict:
+    from . import heap
+
+    row = {"case": case.name, "what": case.what, "verdict": "", "cfl_max": None, "min_R": None,
+           "mass_balance": None, "limiter_moved": None, "max_rel_l1_R": None, "final_R_fraction": None,
+           "wall_s": None}
+    t0 = time.perf_counter()
+    try:
+        sc = heap.from_dict({"model": _surface_model(**case.model), "table": dict(case.table),
+                             "heap": dict(case.heap), "output": {"times": list(case.times), "fields": False}},
+                            name=case.name)
+        r = heap.run(sc, progress=progress)
+    except (SceneError, SolverError) as exc:
+        row["verdict"] = f"stopped: {exc}"
+        row["wall_s"] = time.perf_counter() - t0
+        return row
+    s = r.summary
+    row.update(min_R=s["min_R"], mass_balance=s["mass_balance_rel"], wall_s=time.perf_counter() - t0,
+               cfl_max=sc.scheme.cfl)
+    problems = []
+    if abs(s["mass_balance_rel"]) > 1e-10:
+        problems.append(f"mass balance {s['mass_balance_rel']:.1e}")
+    if s["min_R_rel"] < -1e-12:
+        problems.append(f"min R {s['min_R']:.1e}")
+    if not all(np.all(np.isfinite(f)) for f in r.frames["R"] + r.frames["h"]):
+        problems.append("non-finite fields")
+    if any(float(np.min(h)) < -1e-12 * float(np.max(r.frames["h"][0])) for h in r.frames["h"]):
+        problems.append("h < 0")
+    row["verdict"] = "stable" if not problems else "stable, " + ", ".join(problems)
+    return row
+
+
 def scene_of(case: Case):
     from . import scene
 
@@ -139,14 +206,15 @@ def run_suite(out: Path, only: list[str] | None = None, quick: bool = False, com
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD if comm is None else comm
-    cases = [c for c in CASES if (not only or c.name in only) and not (quick and c.long)]
-    unknown = set(only or ()) - {c.name for c in CASES}
+    every = CASES + (SURFACE_CASES if comm.size == 1 else ())     # 2-D runs are serial for now
+    cases = [c for c in every if (not only or c.name in only) and not (quick and c.long)]
+    unknown = set(only or ()) - {c.name for c in every}
     if unknown:
-        raise SceneError(f"unknown stability case(s) {sorted(unknown)}; known: {[c.name for c in CASES]}")
+        raise SceneError(f"unknown stability case(s) {sorted(unknown)}; known: {[c.name for c in every]}")
     rows = []
     for k, case in enumerate(cases, 1):
         log.info("[%d/%d] %s: %s", k, len(cases), case.name, case.what)
-        rows.append(run_case(case, comm=comm))
+        rows.append(run_surface_case(case) if isinstance(case, SurfaceCase) else run_case(case, comm=comm))
         rows[-1]["ranks"] = comm.size
         log.info("    %s (%.1f s)", rows[-1]["verdict"], rows[-1]["wall_s"])
     if comm.rank == 0:

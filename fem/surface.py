@@ -93,19 +93,23 @@ class SurfaceModel:
 
 
 # -- the monotone Hamiltonian (compiled) ---------------------------------------------------
+@numba.njit(cache=True, inline="always")
+def p1_gradient(X, cells, h, c):
+    """∇h on triangle c of the P1 field h."""
+    a, b, e = cells[c, 0], cells[c, 1], cells[c, 2]
+    x1, y1 = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
+    x2, y2 = X[e, 0] - X[a, 0], X[e, 1] - X[a, 1]
+    det = x1 * y2 - x2 * y1
+    d1, d2 = h[b] - h[a], h[e] - h[a]
+    return (d1 * y2 - d2 * y1) / det, (x1 * d2 - x2 * d1) / det
+
+
 @numba.njit(cache=True)
 def steepest_descent(X, cells, h, out):
     """out[i] ← Ĥ_i, the 1-ring Hopf–Lax steepest descent of the P1 field h (see module doc)."""
     out[:] = 0.0
     for c in range(cells.shape[0]):
-        a, b, e = cells[c, 0], cells[c, 1], cells[c, 2]
-        x0, y0 = X[a, 0], X[a, 1]
-        x1, y1 = X[b, 0] - x0, X[b, 1] - y0
-        x2, y2 = X[e, 0] - x0, X[e, 1] - y0
-        det = x1 * y2 - x2 * y1
-        d1, d2 = h[b] - h[a], h[e] - h[a]
-        gx = (d1 * y2 - d2 * y1) / det
-        gy = (x1 * d2 - x2 * d1) / det
+        gx, gy = p1_gradient(X, cells, h, c)
         for k in range(3):
             i = cells[c, k]
             j = cells[c, (k + 1) % 3]
@@ -153,13 +157,7 @@ def vertex_gradients(X, cells, areas, h, out, weight):
     out[:] = 0.0
     weight[:] = 0.0
     for c in range(cells.shape[0]):
-        a, b, e = cells[c, 0], cells[c, 1], cells[c, 2]
-        x1, y1 = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
-        x2, y2 = X[e, 0] - X[a, 0], X[e, 1] - X[a, 1]
-        det = x1 * y2 - x2 * y1
-        d1, d2 = h[b] - h[a], h[e] - h[a]
-        gx = (d1 * y2 - d2 * y1) / det
-        gy = (x1 * d2 - x2 * d1) / det
+        gx, gy = p1_gradient(X, cells, h, c)
         for k in range(3):
             i = cells[c, k]
             out[i, 0] += areas[c] * gx

@@ -94,6 +94,71 @@ class Example:
     flags: list = field(default_factory=list)
     mesh: str | None = None
     corrupt: tuple | None = None                  # (position fraction, character) for a TOML syntax error
+    surface: bool = False                         # a 2-D scene ([table], [heap])
+
+
+# 2-D scenes: a small table (a few dozen triangles), the cheap output times of the 1-D scenes
+VALID_2D = {
+    "model.exchange": st.sampled_from(["saturated", "interpolated"]),
+    "model.velocity": st.sampled_from(["linear", "constant", "power"]),
+    "model.theta_n": st.floats(0.3, 0.8),
+    "model.eta": st.floats(0.05, 0.3),
+    "model.v_uh": st.floats(1.0, 5.0),
+    "model.xi_prime": st.floats(1.0, 10.0),
+    "table.shape": st.sampled_from(["rectangle", "disc", "lshape", "polygon"]),
+    "table.cell_size": st.floats(2.5, 4.0),
+    "table.angle": st.floats(-90.0, 90.0),
+    "table.walls": st.sampled_from([[], ["left"], ["rim"], ["side1", "side2"], ["top", "bottom"]]),
+    "heap.h0": st.sampled_from(["theta_max * delta", "0.5 * delta", "theta_max * min(delta, abs(x))", 0.0]),
+    "heap.R0": st.sampled_from([0.0, 0.5, "0.1 * delta"]),
+    "heap.source": st.sampled_from([0.0, 0.05, "0.1 * max(0, 3 - r)"]),
+    "scheme.degree": st.sampled_from([0, 1]),
+    "scheme.direction": st.sampled_from(["vertex", "cell"]),
+    "scheme.cfl": st.floats(0.3, 1.0),
+    "output.fields": st.booleans(),
+}
+KEYS_2D = list(VALID_2D)
+SIZES_2D = {"rectangle": [16.0, 12.0], "disc": [8.0], "lshape": [16.0]}
+POLYGON = [[0.0, 0.0], [14.0, 0.0], [14.0, 10.0], [5.0, 12.0], [0.0, 10.0]]
+
+
+@st.composite
+def surface_examples(draw) -> Example:
+    """A small valid 2-D scene, then some of its values, keys, times and syntax replaced."""
+    keys = draw(st.lists(st.sampled_from(KEYS_2D), max_size=6, unique=True))
+    values = {"table.shape": "disc"}
+    values.update({k: draw(VALID_2D[k]) for k in keys})
+    bad_keys = st.lists(st.sampled_from(KEYS_2D + ["table.size", "table.vertices", "table.file", "heap.nope",
+                                                   "table.nope"]), min_size=1, max_size=2, unique=True)
+    for k in draw(st.one_of(st.just([]), st.just([]), bad_keys)):           # a third of them: bad values
+        values[k] = draw(BAD_VALUES)
+    times = draw(st.one_of(CHEAP_TIMES, CHEAP_TIMES, st.lists(TIME_ATOMS, min_size=1, max_size=1), BAD_VALUES))
+    corrupt = draw(st.one_of(*[st.none()] * 8, st.tuples(st.floats(0, 1), st.sampled_from(list('[]="\n{,.#')))))
+    return Example(values, times, corrupt=corrupt, surface=True)
+
+
+def surface_scene_text(ex: Example) -> str:
+    sections: dict = {"model": {}, "table": {}, "heap": {}, "scheme": {}, "output": {}}
+    for key, v in ex.values.items():
+        sec, name = key.split(".", 1)
+        sections.setdefault(sec, {})[name] = v
+    table = sections["table"]
+    shape = table.get("shape")
+    if "size" not in table and isinstance(shape, str) and shape in SIZES_2D:
+        table["size"] = SIZES_2D[shape]
+    if "vertices" not in table and shape == "polygon":
+        table["vertices"] = POLYGON
+    table.setdefault("cell_size", 3.0)
+    sections["output"]["times"] = ex.times
+    lines = []
+    for sec, kv in sections.items():
+        lines.append(f"[{sec}]")
+        lines += [f"{k} = {toml_value(v)}" for k, v in kv.items()]
+    text = "\n".join(lines) + "\n"
+    if ex.corrupt is not None:
+        pos = int(ex.corrupt[0] * len(text))
+        text = text[:pos] + ex.corrupt[1] + text[pos:]
+    return text
 
 
 @st.composite
@@ -237,7 +302,7 @@ def run_example(ex: Example, folder: Path, timeout: int = 60) -> Outcome:
     mesh_path = write_mesh(ex.mesh, folder, float(ex.values.get("cell.L", 1000.0))
                            if isinstance(ex.values.get("cell.L"), float) and math.isfinite(ex.values["cell.L"])
                            and 0 < ex.values["cell.L"] < 1e9 else 1000.0) if ex.mesh else None
-    text = scene_text(ex, mesh_path)
+    text = surface_scene_text(ex) if ex.surface else scene_text(ex, mesh_path)
     scene = folder / "scene.toml"
     scene.write_text(text)
     out = folder / "out"
@@ -294,6 +359,14 @@ def _judge(code, stderr: str, out: Path, folder: Path, before: set) -> str:
         return "exit 0 but summary.json is not complete"
     if not _finite(s):
         return "a non-finite number in summary.json"
+    if s.get("dimension") == 2:
+        if (out / "fields.xdmf").is_file():
+            from fem.view2d import read_frames
+
+            f = read_frames(out)
+            if not all(np.all(np.isfinite(u)) for u in f.h + f.R):
+                return "a non-finite field value"
+        return ""
     if (out / "fields.xdmf").is_file():
         from fem.fields import read_fields
 

@@ -36,3 +36,12 @@ def test_generated_input_runs_or_gets_one_error_line(ex):
     outcome = fuzzing.run_in_temporary_folder(ex)
     assert outcome.ok, (f"{outcome.why}\nargv: {outcome.argv}\nscene:\n{outcome.scene}\n"
                         f"stderr:\n{outcome.stderr[-2000:]}")
+
+
+@settings(max_examples=40, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck))
+@given(fuzzing.surface_examples())
+def test_generated_2d_input_runs_or_gets_one_error_line(ex):
+    """2-D scenes (tables, heaps, sources, schemes) mutated the same way."""
+    outcome = fuzzing.run_in_temporary_folder(ex)
+    assert outcome.ok, (f"{outcome.why}\nargv: {outcome.argv}\nscene:\n{outcome.scene}\n"
+                        f"stderr:\n{outcome.stderr[-2000:]}")

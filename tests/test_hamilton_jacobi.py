@@ -34,7 +34,8 @@ def _rectangle(cell, angle):
 def _evolve(X, cells, h0, t_end):
     xc = X[cells]
     e = [np.linalg.norm(xc[:, (k + 1) % 3] - xc[:, (k + 2) % 3], axis=1) for k in range(3)]
-    area = 0.5 * np.abs(np.cross(xc[:, 1] - xc[:, 0], xc[:, 2] - xc[:, 0]))
+    u, v = xc[:, 1] - xc[:, 0], xc[:, 2] - xc[:, 0]
+    area = 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
     altitude = float(np.min(2 * area / np.maximum(np.maximum(e[0], e[1]), e[2])))
     dt = 0.9 * altitude / E
     h, H, t = h0.copy(), np.zeros_like(h0), 0.0

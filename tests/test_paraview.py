@@ -49,7 +49,9 @@ def test_pvbatch_renders_a_2d_heap(tmp_path):
     env = cli_env()
     xvfb = None
     if shutil.which("Xvfb"):
-        xvfb = subprocess.Popen(["Xvfb", "-displayfd", "1", "-screen", "0", "640x480x24", "-nolisten", "tcp"],
+        # (no TCP, no abstract socket: a chroot on this host gets its own display, not the host's)
+        xvfb = subprocess.Popen(["Xvfb", "-displayfd", "1", "-screen", "0", "640x480x24", "-nolisten", "tcp",
+                                 "-nolisten", "local"],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         env["DISPLAY"] = ":" + xvfb.stdout.readline().strip()
     try:

@@ -84,3 +84,15 @@ def test_suite_on_two_ranks_gives_the_serial_verdicts(tmp_path):
                 assert abs(float(a[name][key]) - float(b[name][key])) <= 1e-9 * max(abs(float(a[name][key])), 1e-300)
         if a[name]["mass_balance"]:
             assert abs(float(a[name]["mass_balance"]) - float(b[name]["mass_balance"])) <= 1e-12
+
+
+def test_2d_cases_are_stable(tmp_path):
+    """The quick 2-D cases (the L-shape's re-entrant corner, a valley, a wall, a steep heap): finished,
+    finite, h and R ≥ 0, mass balance ≤ 1e-10."""
+    names = [c.name for c in stability.SURFACE_CASES if not c.long]
+    assert len(names) == 4
+    rows = stability.run_suite(tmp_path, only=names)
+    for r in rows:
+        assert r["verdict"] == "stable", r
+        assert abs(r["mass_balance"]) <= 1e-10
+    assert (tmp_path / "stability.md").is_file()

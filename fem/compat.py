@@ -456,7 +456,7 @@ def assemble_vector_array(compiled) -> np.ndarray:
 def assemble_scalar(compiled) -> float:
     """A functional summed over the ranks."""
     value = _fem.assemble_scalar(compiled)
-    mesh = compiled.mesh if BASIX_UFL else compiled.mesh
+    mesh = compiled.mesh
     return float(mesh.comm.allreduce(value, op=MPI.SUM))
 
 

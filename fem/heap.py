@@ -94,7 +94,7 @@ class SurfaceScene:
         return SurfaceModel(legacy.open_cell().model, self.theta_n, self.scheme.epsilon)
 
     def events(self, delta_max: float) -> dict:
-        from . import analytic, model as M
+        from . import analytic
 
         legacy = scene_mod.Scene(model=self.model, cell=scene_mod.CellSpec(L=float(delta_max)))
         return analytic.events(legacy.open_cell().saturated_equivalent())
@@ -362,14 +362,12 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
         if any(t < 0 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
             raise SceneError(f"output.times must be ≥ 0 and strictly increasing, got {times}")
         quality = T.quality(mesh)
-        log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f), to t = %g", sc.name, surf.nR, surf.nh,
+        log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f), to t = %g", sc.name, surf.ncells, surf.nh,
                  quality["radius_ratio_min"], times[-1])
         bar = Progress(times[-1], comm, progress)
         stepper = SurfaceStepper(surf, h0, R0, sc.scheme.cfl, progress=bar)
         result = SurfaceResult(sc, times, frames={"h": [], "R": []}, surface=surf)
         mass0 = surf.mass(h0, R0)
-        poured = [0.0]
-        rec_every = [max(1, 1)]
 
         def each_step(st):
             result.outflow_t.append(st.t)

@@ -132,7 +132,7 @@ def steepest_descent(X, cells, h, out):
 
 
 @numba.njit(cache=True)
-def exchange_to_cells(cells, areas, R, Rbar, lumped, erosion, deposition, uniform_erosion, out):
+def exchange_to_cells(cells, R, Rbar, erosion, deposition, uniform_erosion, out):
     """out[c] ← the exchange source of triangle c (per unit area) from the vertex rates.
 
     Vertex i erodes m_i·erosion[i] and deposits m_i·deposition[i] per unit time.  Deposition is
@@ -170,19 +170,16 @@ def vertex_gradients(X, cells, areas, h, out, weight):
 
 
 @numba.njit(cache=True)
-def vertex_layers(cells, areas, R, mean_out, min_out, weight):
-    """mean_out[i] ← area-weighted mean of max(R, 0) over the triangles at i; min_out[i] ← their minimum."""
+def vertex_layers(cells, areas, R, mean_out, weight):
+    """mean_out[i] ← the area-weighted mean of max(R, 0) over the triangles at i."""
     mean_out[:] = 0.0
     weight[:] = 0.0
-    min_out[:] = np.inf
     for c in range(cells.shape[0]):
         r = max(R[c], 0.0)
         for k in range(3):
             i = cells[c, k]
             mean_out[i] += areas[c] * r
             weight[i] += areas[c]
-            if r < min_out[i]:
-                min_out[i] = r
     for i in range(mean_out.shape[0]):
         if weight[i] > 0:
             mean_out[i] /= weight[i]
@@ -283,7 +280,6 @@ class Surface:
         self.areas_0 = areas                                  # by P0 dof
         self.areas_cell = np.ascontiguousarray(areas[self.cells_0])
         self._mean = np.zeros(self.nh)
-        self._min = np.zeros(self.nh)
         self._wt = np.zeros(self.nh)
         self._H = np.zeros(self.nh)
         self._Rcell = np.zeros(ncells)
@@ -349,7 +345,7 @@ class Surface:
         m, theta_n = self.smodel.model, self.smodel.theta_n
         steepest_descent(self.X, self.cells_h, h, self._H)
         self._Rcell[:] = self.cell_means(R)
-        vertex_layers(self.cells_h, self.areas_cell, self._Rcell, self._mean, self._min, self._wt)
+        vertex_layers(self.cells_h, self.areas_cell, self._Rcell, self._mean, self._wt)
         excess = self._H - theta_n
         if isinstance(m.exchange, SaturatedExchange):
             E_ero = m.exchange.v_uh
@@ -361,8 +357,7 @@ class Surface:
         ero[self.fixed] = 0.0
         dep[self.fixed] = 0.0
         dh[:] = dep - ero
-        exchange_to_cells(self.cells_h, self.areas_cell, self._Rcell, self._mean, self.lumped, ero, dep,
-                          self._uniform_erosion, self._exch_cell)
+        exchange_to_cells(self.cells_h, self._Rcell, self._mean, ero, dep, self._uniform_erosion, self._exch_cell)
         self.exch.x.array[self.cells_0] = self._exch_cell
 
     def rates(self, t: float, h: np.ndarray, R: np.ndarray, dh: np.ndarray, dR: np.ndarray,

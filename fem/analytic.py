@@ -169,6 +169,13 @@ def reference(cell):
     return ch.R, (lambda x, t: h_tilde(cell, x, t))
 
 
+def reference_for(scene, cell):
+    """The exact (R, h̃) the run is checked against, or None (a seed layer or an inflow)."""
+    if not scene.cell.uniform_zero_seed:
+        return None
+    return reference(cell)
+
+
 def outflow(cell, t):
     """Exact Q(0, t) for the saturated exchange and any velocity law."""
     if cell.linear:

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SceneError
+from .errors import SceneError, on_rank0
 
 NAME = "checkpoint.h5"
 # TS types whose steps use earlier steps (BDF's solutions, GL's and generalized-α's extra
@@ -100,8 +100,6 @@ def save(path: Path, scene, stepper, layouts, result, t: float, complete_frames:
     fields = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
     outflow = stepper.outflow_integral()
     extra = stepper.device_counters()
-    from .io import on_rank0
-
     mesh_hash = layouts["R"].vertices_hash() if disc.mesh.comm.rank == 0 else None
     on_rank0(disc.mesh.comm, str(path), _write, Path(path), scene, stepper, fields, outflow, extra, result,
              t, complete_frames, mesh_hash)

@@ -18,3 +18,17 @@ class RunInterrupted(Exception):
     def __init__(self, signum: int, t: float, result):
         super().__init__(f"interrupted by signal {signum} at t = {t:.6g}")
         self.signum, self.t, self.result = signum, t, result
+
+
+def on_rank0(comm, what: str, fn, *args) -> None:
+    """Run a file-system action on rank 0; an OSError there becomes a SceneError on every rank
+    (so the other ranks never wait in a collective that rank 0 has left)."""
+    err = None
+    if comm.rank == 0:
+        try:
+            fn(*args)
+        except OSError as exc:
+            err = f"cannot write {what}: {exc.strerror or exc}"
+    err = comm.bcast(err, root=0)
+    if err:
+        raise SceneError(err)

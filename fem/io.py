@@ -22,21 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def on_rank0(comm, what: str, fn, *args) -> None:
-    """Run a file-system action on rank 0; an OSError there becomes a SceneError on every rank
-    (so the other ranks never wait in a collective that rank 0 has left)."""
-    err = None
-    if comm.rank == 0:
-        try:
-            fn(*args)
-        except OSError as exc:
-            err = f"cannot write {what}: {exc.strerror or exc}"
-    err = comm.bcast(err, root=0)
-    if err:
-        from .errors import SceneError
-
-        raise SceneError(err)
+from .errors import on_rank0  # noqa: F401  (re-exported: io.on_rank0)
 
 
 class CanonicalLayout:

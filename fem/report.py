@@ -10,9 +10,8 @@ def plot_run(result, cell, path) -> None:
     plt = pyplot()
 
     from . import analytic
-    from .run import reference_for
 
-    reference = reference_for(result.scene, cell)
+    reference = analytic.reference_for(result.scene, cell)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 4.8))
     colors = plt.cm.viridis(np.linspace(0, 0.9, len(result.times)))
     xs = np.linspace(0.0, cell.L, 2001)

@@ -351,13 +351,6 @@ def _warn_positivity(summary: dict) -> None:
                     "positive cells (mass is conserved)", m["negative_mean_cells"], m["redistributed_mass"])
 
 
-def reference_for(scene, cell):
-    """The exact (R, h̃) the run is checked against, or None (a seed layer or an inflow)."""
-    if not scene.cell.uniform_zero_seed:
-        return None
-    return analytic.reference(cell)
-
-
 def frame_errors(times, vertex_x, node_x, frames, reference, stage) -> list[dict]:
     """Per output time: absolute and floored-relative L1 errors of R and h̃, L∞ of R."""
     errs, norms, linf = {"R": [], "h_tilde": []}, {"R": [], "h_tilde": []}, []
@@ -379,7 +372,7 @@ def _summary(scene, cell, events, result, rec, stepper, disc, balance, wall) -> 
     """summary.json: analytic events, measured figures, per-frame errors, timings (rank 0 only:
     nothing here may communicate)."""
     mass_err, outflow_total = balance
-    reference = reference_for(scene, cell)
+    reference = analytic.reference_for(scene, cell)
     stage = lambda t: analytic.stage(cell.saturated_equivalent(), t)  # noqa: E731
     frames = [] if reference is None else frame_errors(result.times, result.vertex_x, result.node_x,
                                                        result.frames, reference, stage)

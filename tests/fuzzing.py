@@ -137,30 +137,6 @@ def surface_examples(draw) -> Example:
     return Example(values, times, corrupt=corrupt, surface=True)
 
 
-def surface_scene_text(ex: Example) -> str:
-    sections: dict = {"model": {}, "table": {}, "heap": {}, "scheme": {}, "output": {}}
-    for key, v in ex.values.items():
-        sec, name = key.split(".", 1)
-        sections.setdefault(sec, {})[name] = v
-    table = sections["table"]
-    shape = table.get("shape")
-    if "size" not in table and isinstance(shape, str) and shape in SIZES_2D:
-        table["size"] = SIZES_2D[shape]
-    if "vertices" not in table and shape == "polygon":
-        table["vertices"] = POLYGON
-    table.setdefault("cell_size", 3.0)
-    sections["output"]["times"] = ex.times
-    lines = []
-    for sec, kv in sections.items():
-        lines.append(f"[{sec}]")
-        lines += [f"{k} = {toml_value(v)}" for k, v in kv.items()]
-    text = "\n".join(lines) + "\n"
-    if ex.corrupt is not None:
-        pos = int(ex.corrupt[0] * len(text))
-        text = text[:pos] + ex.corrupt[1] + text[pos:]
-    return text
-
-
 @st.composite
 def examples(draw) -> Example:
     """A scene that starts valid and cheap, then some of its values, keys, times, syntax, mesh and
@@ -201,8 +177,11 @@ def toml_value(v) -> str:
     raise TypeError(type(v))
 
 
-def scene_text(ex: Example, mesh_path: Path | None) -> str:
-    sections: dict = {"model": {}, "cell": {}, "mesh": {}, "scheme": {}, "output": {}}
+def scene_text(ex: Example, mesh_path: Path | None = None) -> str:
+    """The TOML text of an example: 1-D ([cell], [mesh]) or 2-D ([table], [heap]), then corrupted."""
+    names = ("model", "table", "heap", "scheme", "output") if ex.surface else ("model", "cell", "mesh", "scheme",
+                                                                              "output")
+    sections: dict = {name: {} for name in names}
     top = {}
     for key, v in ex.values.items():
         if "." in key:
@@ -210,6 +189,8 @@ def scene_text(ex: Example, mesh_path: Path | None) -> str:
             sections.setdefault(sec, {})[name] = v
         else:
             top[key] = v
+    if ex.surface:
+        _complete_table(sections["table"])
     if mesh_path is not None:
         sections["mesh"]["file"] = str(mesh_path)
     sections["output"]["times"] = ex.times
@@ -222,6 +203,16 @@ def scene_text(ex: Example, mesh_path: Path | None) -> str:
         pos = int(ex.corrupt[0] * len(text))
         text = text[:pos] + ex.corrupt[1] + text[pos:]
     return text
+
+
+def _complete_table(table: dict) -> None:
+    """A table's size (or vertices) and cell size, unless the example set them."""
+    shape = table.get("shape")
+    if "size" not in table and isinstance(shape, str) and shape in SIZES_2D:
+        table["size"] = SIZES_2D[shape]
+    if "vertices" not in table and shape == "polygon":
+        table["vertices"] = POLYGON
+    table.setdefault("cell_size", 3.0)
 
 
 def write_mesh(kind: str, folder: Path, L: float = 1000.0) -> Path:
@@ -302,7 +293,7 @@ def run_example(ex: Example, folder: Path, timeout: int = 60) -> Outcome:
     mesh_path = write_mesh(ex.mesh, folder, float(ex.values.get("cell.L", 1000.0))
                            if isinstance(ex.values.get("cell.L"), float) and math.isfinite(ex.values["cell.L"])
                            and 0 < ex.values["cell.L"] < 1e9 else 1000.0) if ex.mesh else None
-    text = surface_scene_text(ex) if ex.surface else scene_text(ex, mesh_path)
+    text = scene_text(ex, mesh_path)
     scene = folder / "scene.toml"
     scene.write_text(text)
     out = folder / "out"

@@ -30,18 +30,20 @@ def test_the_fuzzer_makes_valid_and_invalid_examples(tmp_path):
     assert {0, 2} <= codes
 
 
-@settings(max_examples=200, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck))
-@given(fuzzing.examples())
-def test_generated_input_runs_or_gets_one_error_line(ex):
+def _check(ex) -> None:
     outcome = fuzzing.run_in_temporary_folder(ex)
     assert outcome.ok, (f"{outcome.why}\nargv: {outcome.argv}\nscene:\n{outcome.scene}\n"
                         f"stderr:\n{outcome.stderr[-2000:]}")
+
+
+@settings(max_examples=200, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck))
+@given(fuzzing.examples())
+def test_generated_input_runs_or_gets_one_error_line(ex):
+    _check(ex)
 
 
 @settings(max_examples=40, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck))
 @given(fuzzing.surface_examples())
 def test_generated_2d_input_runs_or_gets_one_error_line(ex):
     """2-D scenes (tables, heaps, sources, schemes) mutated the same way."""
-    outcome = fuzzing.run_in_temporary_folder(ex)
-    assert outcome.ok, (f"{outcome.why}\nargv: {outcome.argv}\nscene:\n{outcome.scene}\n"
-                        f"stderr:\n{outcome.stderr[-2000:]}")
+    _check(ex)

@@ -74,6 +74,30 @@ def _create_mesh(comm: MPI.Comm, cells: np.ndarray, x: np.ndarray, ghost_mode):
     return _mesh.create_mesh(comm, cells, x, _coordinate_domain(), ghost_mode=ghost_mode)
 
 
+def gmsh_mesh(model, comm: MPI.Comm, gdim: int = 2):
+    """(mesh, facet tags) of a gmsh model on rank 0, partitioned with ghosts across shared facets
+    (the interior-facet integrals of DG need the neighbour across a partition edge)."""
+    from dolfinx.io import gmshio
+
+    if BASIX_UFL:
+        partitioner = _mesh.create_cell_partitioner(_mesh.GhostMode.shared_facet) if comm.size > 1 else None
+        mesh, _, facets = gmshio.model_to_mesh(model, comm, 0, gdim=gdim, partitioner=partitioner)
+    else:                                          # 0.5: create_mesh ghosts shared facets by default
+        mesh, _, facets = gmshio.model_to_mesh(model, comm, 0, gdim=gdim)
+    return mesh, facets
+
+
+def ghost_reduce(f, op: str) -> None:
+    """f's owned entries ← the sum ("add") or maximum ("max") of every rank's local entry of that
+    dof, and its ghosts ← the result (nothing to do on one rank)."""
+    if f.function_space.mesh.comm.size == 1:
+        return
+    vec = petsc_vector(f)
+    mode = PETSc.InsertMode.ADD_VALUES if op == "add" else PETSc.InsertMode.MAX_VALUES
+    vec.ghostUpdate(addv=mode, mode=PETSc.ScatterMode.REVERSE)
+    vec.ghostUpdate(addv=PETSc.InsertMode.INSERT_VALUES, mode=PETSc.ScatterMode.FORWARD)
+
+
 def uniform_interval_mesh(comm: MPI.Comm, n: int, length: float):
     return _mesh.create_interval(comm, n, [0.0, length], ghost_mode=_mesh.GhostMode.shared_facet)
 

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, fields as dc_fields
 from pathlib import Path
 
 import numpy as np
+from mpi4py import MPI
 
 from . import scene as scene_mod
 from .errors import SceneError, SolverError
@@ -239,19 +240,22 @@ def _side_names(spec) -> list[str]:
 
 
 class SurfaceStepper:
-    """PETSc TS (SSP Runge–Kutta, rks3 with 4 stages) over the state (h, R, cumulative outflow of each open side)."""
+    """PETSc TS (SSP Runge–Kutta, rks3 with 4 stages) over the state (h, R, cumulative outflow of each
+    open side): the owned vertices and triangles of each rank, the outflow on rank 0."""
 
     def __init__(self, surf, h0, R0, cfl: float, progress=None):
         from petsc4py import PETSc
 
         self.surf, self.cfl, self.progress = surf, cfl, progress
-        self.nh, self.nR, self.nq = surf.nh, surf.nR, len(surf.sides.open_tags)
+        self.comm = surf.comm
+        self.nh, self.nR = surf.nh, surf.nR
+        self.nq = len(surf.sides.open_tags) if self.comm.rank == 0 else 0
         n = self.nh + self.nR + self.nq
-        self.X = PETSc.Vec().createSeq(n, comm=PETSc.COMM_SELF)
+        self.X = PETSc.Vec().createMPI((n, PETSc.DECIDE), comm=self.comm)
         x = self.X.getArray()
-        x[: self.nh], x[self.nh: self.nh + self.nR], x[self.nh + self.nR:] = h0, R0, 0.0
+        x[: self.nh], x[self.nh: self.nh + self.nR], x[self.nh + self.nR:] = h0[: self.nh], R0[: self.nR], 0.0
         self.F = self.X.duplicate()
-        self.ts = PETSc.TS().create(comm=PETSc.COMM_SELF)
+        self.ts = PETSc.TS().create(comm=self.comm)
         self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         self.ts.setType("ssp")
         opts = PETSc.Options()
@@ -266,7 +270,7 @@ class SurfaceStepper:
         self.ts.setMaxTime(1e300)
         self.ts.setUp()
         self.t, self.steps = 0.0, 0
-        self.min_R = float(np.min(R0, initial=0.0))
+        self.min_R = self.comm.allreduce(float(np.min(R0[: self.nR], initial=0.0)), op=MPI.MIN)
 
     def _rhs(self, ts, t, X, F) -> None:
         x = X.getArray(readonly=True)
@@ -276,9 +280,14 @@ class SurfaceStepper:
 
     @property
     def state(self):
+        """(h, R, outflow): the owned entries (the outflow on rank 0; empty elsewhere)."""
         x = self.X.getArray(readonly=True)
         nh, nR = self.nh, self.nR
         return x[:nh], x[nh:nh + nR], x[nh + nR:]
+
+    def outflow(self) -> np.ndarray:
+        """The cumulative outflow of every open side, on every rank."""
+        return np.asarray(self.comm.bcast(np.array(self.state[2]), root=0))
 
     def advance(self, t_out: float, each_step=None) -> None:
         while self.t < t_out * (1 - 1e-14):
@@ -293,9 +302,10 @@ class SurfaceStepper:
             self.steps += 1
             self.surf.limit(self.X.getArray()[self.nh:self.nh + self.nR])
             h, R, _ = self.state
-            Rmin = float(R.min(initial=0.0))
+            local = float(R.min(initial=0.0)) if np.isfinite(float(h.sum())) else -np.inf
+            Rmin = self.comm.allreduce(local, op=MPI.MIN)
             self.min_R = min(self.min_R, Rmin)
-            if not (np.isfinite(Rmin) and np.isfinite(float(h.sum()))):
+            if not np.isfinite(Rmin):
                 raise SolverError(f"the 2-D state is not finite at t = {self.t:.6g} (step {self.steps})")
             if each_step is not None:
                 each_step(self)
@@ -307,18 +317,22 @@ class SurfaceStepper:
 class SurfaceResult:
     scene: SurfaceScene
     times: list
-    frames: dict = field(default_factory=dict)     # name -> list of arrays at the output times
+    frames: dict = field(default_factory=dict)     # name -> list of arrays at the output times (owned entries)
     summary: dict = field(default_factory=dict)
     out_dir: Path | None = None
     surface: object = None
     outflow_t: list = field(default_factory=list)
-    outflow_q: list = field(default_factory=list)   # cumulative outflow per open side
+    outflow_q: list = field(default_factory=list)   # cumulative outflow per open side (rank 0)
+
+
+def _check_everywhere(comm, bad_local: bool, message: str) -> None:
+    """Raise the same SceneError on every rank if any rank found the input bad."""
+    if comm.allreduce(bool(bad_local), op=MPI.LOR):
+        raise SceneError(message)
 
 
 def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = False, comm=None) -> SurfaceResult:
     """Run a 2-D scene; with `out`, write fields.xdmf, table.xdmf, outflow.csv and summary.json there."""
-    from mpi4py import MPI
-
     from . import io, table as T
     from .run import Progress
     from .surface import Surface
@@ -337,33 +351,35 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
         Xv = surf.X
         pts_v = _points(Xv, delta_of)
         h0 = field_function(sc.heap.h0, "heap.h0", names)(pts_v)
-        if not np.all(np.isfinite(h0)):
-            raise SceneError("heap.h0 is not finite at every vertex (NaN or inf)")
-        if np.any(h0 < 0):
-            raise SceneError(f"heap.h0 is negative at {int(np.sum(h0 < 0))} vertices (min {h0.min():.3g}); "
-                             "a heap has h ≥ 0")
+        _check_everywhere(comm, not np.all(np.isfinite(h0)), "heap.h0 is not finite at every vertex (NaN or inf)")
+        negative = comm.allreduce(int(np.sum(h0[: surf.nh] < 0)))
+        if negative:
+            lowest = comm.allreduce(float(np.min(h0, initial=np.inf)), op=MPI.MIN)
+            raise SceneError(f"heap.h0 is negative at {negative} vertices (min {lowest:.3g}); a heap has h ≥ 0")
         h0[surf.fixed] = 0.0
         centroids = Xv[surf.cells_h].mean(axis=1)
         pts_c = _points(centroids, delta_of)
         R0 = field_function(sc.heap.R0, "heap.R0", names)(_points(surf.R_points, delta_of))
-        if not np.all(np.isfinite(R0)) or np.any(R0 < 0):
-            raise SceneError("heap.R0 must be finite and ≥ 0 everywhere")
+        _check_everywhere(comm, not np.all(np.isfinite(R0)) or np.any(R0 < 0),
+                          "heap.R0 must be finite and ≥ 0 everywhere")
         src_f = field_function(sc.heap.source, "heap.source", names, with_t=True)
         if not (isinstance(sc.heap.source, (int, float)) and sc.heap.source == 0):
             def source(t, _pts=pts_c):
                 return src_f(_pts, t)
             test = source(0.0)
-            if not np.all(np.isfinite(test)) or np.any(test < 0):
-                raise SceneError("heap.source must be finite and ≥ 0 (grains are poured, not taken)")
+            _check_everywhere(comm, not np.all(np.isfinite(test)) or np.any(test < 0),
+                              "heap.source must be finite and ≥ 0 (grains are poured, not taken)")
             surf.source = source
-        delta_max = float(np.max(np.where(np.isfinite(pts_v["delta"]), pts_v["delta"], 0.0)))
+        finite_delta = np.where(np.isfinite(pts_v["delta"]), pts_v["delta"], 0.0)
+        delta_max = comm.allreduce(float(np.max(finite_delta, initial=0.0)), op=MPI.MAX)
         events = sc.events(max(delta_max, 1e-12))
         times = [scene_mod.evaluate_time(t, events) for t in sc.output.times]
         if any(t < 0 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
             raise SceneError(f"output.times must be ≥ 0 and strictly increasing, got {times}")
         quality = T.quality(mesh)
-        log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f), to t = %g", sc.name, surf.ncells, surf.nh,
-                 quality["radius_ratio_min"], times[-1])
+        vertices = comm.allreduce(surf.nh)
+        log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f) on %d rank(s), to t = %g", sc.name,
+                 quality["triangles"], vertices, quality["radius_ratio_min"], comm.size, times[-1])
         bar = Progress(times[-1], comm, progress)
         stepper = SurfaceStepper(surf, h0, R0, sc.scheme.cfl, progress=bar)
         result = SurfaceResult(sc, times, frames={"h": [], "R": []}, surface=surf)
@@ -385,14 +401,17 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
             if writer is not None:
                 writer.write(stepper.t, h, R)
         bar.done()
-        h, R, q = stepper.state
+        h, R, _ = stepper.state
+        q = stepper.outflow()
         poured_total = _poured(surf, result) if surf.source is not None else 0.0
         mass = surf.mass(h, R)
         balance = (mass + float(np.sum(q)) - poured_total - mass0) / max(mass0 + poured_total, 1e-300)
-        Rmax = max(max(float(np.max(np.abs(R_), initial=0.0)) for R_ in result.frames["R"]), 1e-300)
+        Rmax = comm.allreduce(max(max(float(np.max(np.abs(R_), initial=0.0)) for R_ in result.frames["R"]),
+                                  1e-300), op=MPI.MAX)
         result.summary = {
-            "scene": sc.name, "dimension": 2, "triangles": surf.ncells, "vertices": surf.nh,
-            "dofs_R": surf.nR, "steps": stepper.steps, "t_final": stepper.t, "wall_s": time.perf_counter() - wall0,
+            "scene": sc.name, "dimension": 2, "ranks": comm.size, "triangles": quality["triangles"],
+            "vertices": vertices, "dofs_R": comm.allreduce(surf.nR), "steps": stepper.steps,
+            "t_final": stepper.t, "wall_s": time.perf_counter() - wall0,
             "mass_initial": mass0, "mass_final": mass, "poured": poured_total,
             "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
             "mass_balance_rel": balance, "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
@@ -401,7 +420,8 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
         if folder is not None:
             if writer is not None:
                 writer.close()
-            _write_outputs(folder.path, result, surf, mesh, tags)
+            compat_write_table(folder.path, mesh, tags)
+            io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, surf)
             result.out_dir = folder.commit()
             folder = None
         return result
@@ -418,15 +438,23 @@ def _points(P, delta_of) -> dict:
 def _poured(surf, result) -> float:
     """∫∫ f dx dt by the trapezoidal rule on the steps (exact for a source constant in time)."""
     t = np.asarray(result.outflow_t)
-    rates = [float(surf.areas_cell @ surf.source(tt)) for tt in (t[0], t[-1])]
+    rates = [surf.total(surf.source(tt)) for tt in (t[0], t[-1])]
     if rates[0] == rates[1]:
         return rates[0] * (t[-1] - t[0])
-    vals = np.array([float(surf.areas_cell @ surf.source(tt)) for tt in t])
+    vals = np.array([surf.total(surf.source(tt)) for tt in t])
     return float(np.trapz(vals, t) if hasattr(np, "trapz") else np.trapezoid(vals, t))
 
 
-def _write_outputs(path: Path, result: SurfaceResult, surf, mesh, tags) -> None:
-    from . import compat, io
+def compat_write_table(path: Path, mesh, tags) -> None:
+    """table.xdmf: the mesh and its side tags (collective)."""
+    from . import compat
+
+    compat.write_xdmf_mesh_tags(str(path / "table.xdmf"), mesh, tags)
+
+
+def _write_outputs(path: Path, result: SurfaceResult, surf) -> None:
+    """summary.json and outflow.csv (rank 0)."""
+    from . import io
 
     io.write_json(path / "summary.json", result.summary)
     t = np.asarray(result.outflow_t)
@@ -437,46 +465,98 @@ def _write_outputs(path: Path, result: SurfaceResult, surf, mesh, tags) -> None:
         fh.write(",".join(["t"] + [f"outflow_{n}" for n in names]) + "\n")
         for i in keep:
             fh.write(",".join([repr(float(t[i]))] + [repr(float(v)) for v in q[i]]) + "\n")
-    compat.write_xdmf_mesh_tags(str(path / "table.xdmf"), mesh, tags)
+
+
+class CanonicalTable:
+    """The owned vertices and triangles of every rank, gathered on rank 0 in an order that does not
+    depend on the partition: vertices sorted by (x, y), each triangle counter-clockwise from its
+    smallest vertex, triangles sorted by their vertices.  So one rank and two write the same file."""
+
+    def __init__(self, surf):
+        comm = surf.comm
+        im = surf.Vh.dofmap.index_map
+        owned_n = im.size_local
+        glob = np.concatenate([np.arange(owned_n, dtype=np.int64) + im.local_range[0],
+                               np.asarray(im.ghosts, dtype=np.int64)])
+        parts = comm.gather((surf.X[:owned_n], glob[:owned_n], glob[surf.cells_h]), root=0)
+        self.comm, self.surf = comm, surf
+        if comm.rank != 0:
+            return
+        X = np.concatenate([p[0] for p in parts])
+        G = np.concatenate([p[1] for p in parts])
+        cells = np.concatenate([p[2] for p in parts])
+        self.vertex_order = np.lexsort((X[:, 1], X[:, 0]))        # gathered position → canonical
+        rank_of = np.empty(len(G), dtype=np.int64)
+        rank_of[self.vertex_order] = np.arange(len(G))
+        position = np.empty(int(G.max()) + 1, dtype=np.int64)
+        position[G] = np.arange(len(G))
+        tri = rank_of[position[cells]]                            # canonical vertex numbers
+        Xc = X[self.vertex_order]
+        p0, p1, p2 = Xc[tri[:, 0]], Xc[tri[:, 1]], Xc[tri[:, 2]]
+        cw = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p2[:, 0] - p0[:, 0]) * (p1[:, 1] - p0[:, 1]) < 0
+        tri[cw] = tri[cw][:, ::-1]
+        first = np.argmin(tri, axis=1)
+        tri = np.stack([tri[np.arange(len(tri)), (first + k) % 3] for k in range(3)], axis=1)
+        self.cell_order = np.lexsort((tri[:, 2], tri[:, 1], tri[:, 0]))
+        self.geometry = Xc
+        self.topology = tri[self.cell_order]
+
+    def vertices(self, values: np.ndarray):
+        """Owned vertex values → all of them on rank 0, canonical order (None elsewhere)."""
+        parts = self.comm.gather(np.asarray(values)[: self.surf.nh], root=0)
+        return np.concatenate(parts)[self.vertex_order] if self.comm.rank == 0 else None
+
+    def cells(self, values: np.ndarray):
+        """Owned triangle values (rows) → all of them on rank 0, canonical order (None elsewhere)."""
+        parts = self.comm.gather(np.asarray(values)[: self.surf.ncells], root=0)
+        return np.concatenate(parts)[self.cell_order] if self.comm.rank == 0 else None
 
 
 class SurfaceXDMF:
     """fields.xdmf + fields.h5 for ParaView: h on the vertices, R, |∇h| and Q(R)s on the triangles.
 
     P1 h is written as node data and the P0 fields as cell data, so nothing is averaged; a DG-P1
-    layer is written as its triangle means (the conserved quantity)."""
+    layer is written as its triangle means (the conserved quantity).  Rank 0 writes, in the order
+    of CanonicalTable."""
 
     def __init__(self, path: Path, surf):
-        import h5py
-
         self.path, self.surf = Path(path), surf
         self.h5name = self.path.with_suffix(".h5").name
-        self.h5 = h5py.File(self.path.with_suffix(".h5"), "w")
-        X = np.zeros((surf.nh, 3))
-        X[:, :2] = surf.X
-        self.h5["mesh/geometry"] = X
-        self.h5["mesh/topology"] = surf.cells_h.astype(np.int64)
+        self.table = CanonicalTable(surf)
+        self.rank0 = surf.comm.rank == 0
+        self.h5 = None
+        if self.rank0:
+            import h5py
+
+            self.h5 = h5py.File(self.path.with_suffix(".h5"), "w")
+            X = np.zeros((len(self.table.geometry), 3))
+            X[:, :2] = self.table.geometry
+            self.h5["mesh/geometry"] = X
+            self.h5["mesh/topology"] = self.table.topology.astype(np.int64)
         self.frames: list[tuple[float, int]] = []
 
     def write(self, t: float, h, R) -> None:
         surf = self.surf
         k = len(self.frames)
-        surf.h.x.array[:] = h
-        surf.R.x.array[:] = R
+        surf.load(h, R)
+        if surf.continuous_direction:
+            surf.update_direction()
         cf = surf.cell_fields()
-        g = self.h5.create_group(f"frame{k}")
-        g["h"] = np.asarray(h, float)
-        g["R"] = surf.cell_means(np.asarray(R, float))          # the triangle means (conservative)
-        g["slope"] = cf["slope"].x.array[surf.cells_0]
         flux = cf["flux"].x.array.reshape(-1, 2)[surf.cells_0]
-        g["flux"] = np.hstack([flux, np.zeros((len(flux), 1))])
+        data = {"h": self.table.vertices(np.asarray(h, float)),
+                "R": self.table.cells(surf.cell_means(np.asarray(R, float))),      # the triangle means
+                "slope": self.table.cells(cf["slope"].x.array[surf.cells_0]),
+                "flux": self.table.cells(np.hstack([flux, np.zeros((len(flux), 1))]))}
         self.frames.append((float(t), k))
-        self.h5.flush()
-        self._write_xml()
+        if self.rank0:
+            g = self.h5.create_group(f"frame{k}")
+            for name, values in data.items():
+                g[name] = values
+            self.h5.flush()
+            self._write_xml()
 
     def _write_xml(self) -> None:
-        s = self.surf
-        n, c = s.nh, s.nR
+        n, c = len(self.table.geometry), len(self.table.topology)
         grids = []
         for t, k in self.frames:
             attrs = "".join(
@@ -499,4 +579,5 @@ class SurfaceXDMF:
         self.path.write_text(xml)
 
     def close(self) -> None:
-        self.h5.close()
+        if self.h5 is not None:
+            self.h5.close()

@@ -2,7 +2,7 @@
 with a clear reason — never silent garbage.
 
 Every 1-D case is the paper's open cell (runs/open_cell.toml: DG-P1, SSP-RK3, CFL 0.5, 500
-cells) with a few values changed; the 2-D cases (`SURFACE_CASES`, serial) are small tables with
+cells) with a few values changed; the 2-D cases (`SURFACE_CASES`, any number of ranks) are small tables with
 the paper's saturated model: an L-shape's re-entrant corner, a valley, a wall, a steep heap and
 a tiny d, each judged by its balance, its sign and finite fields.  For each case the table has the verdict, the largest
 CFL met, min R, the mass-balance error, the largest frame error against the exact
@@ -111,8 +111,12 @@ SURFACE_CASES = (
 )
 
 
-def run_surface_case(case: SurfaceCase, progress: bool = False) -> dict:
+def run_surface_case(case: SurfaceCase, progress: bool = False, comm=None) -> dict:
+    from mpi4py import MPI
+
     from . import heap
+
+    comm = MPI.COMM_WORLD if comm is None else comm
 
     row = {"case": case.name, "what": case.what, "verdict": "", "cfl_max": None, "min_R": None,
            "mass_balance": None, "limiter_moved": None, "max_rel_l1_R": None, "final_R_fraction": None,
@@ -122,7 +126,7 @@ def run_surface_case(case: SurfaceCase, progress: bool = False) -> dict:
         sc = heap.from_dict({"model": _surface_model(**case.model), "table": dict(case.table),
                              "heap": dict(case.heap), "output": {"times": list(case.times), "fields": False}},
                             name=case.name)
-        r = heap.run(sc, progress=progress)
+        r = heap.run(sc, progress=progress, comm=comm)
     except (SceneError, SolverError) as exc:
         row["verdict"] = f"stopped: {exc}"
         row["wall_s"] = time.perf_counter() - t0
@@ -135,9 +139,12 @@ def run_surface_case(case: SurfaceCase, progress: bool = False) -> dict:
         problems.append(f"mass balance {s['mass_balance_rel']:.1e}")
     if s["min_R_rel"] < -1e-12:
         problems.append(f"min R {s['min_R']:.1e}")
-    if not all(np.all(np.isfinite(f)) for f in r.frames["R"] + r.frames["h"]):
+    finite = all(np.all(np.isfinite(f)) for f in r.frames["R"] + r.frames["h"])
+    if not comm.allreduce(finite, op=MPI.LAND):
         problems.append("non-finite fields")
-    if any(float(np.min(h)) < -1e-12 * float(np.max(r.frames["h"][0])) for h in r.frames["h"]):
+    h_min = comm.allreduce(min(float(np.min(h, initial=np.inf)) for h in r.frames["h"]), op=MPI.MIN)
+    h0_max = comm.allreduce(float(np.max(r.frames["h"][0], initial=0.0)), op=MPI.MAX)
+    if h_min < -1e-12 * h0_max:
         problems.append("h < 0")
     row["verdict"] = "stable" if not problems else "stable, " + ", ".join(problems)
     return row
@@ -206,7 +213,7 @@ def run_suite(out: Path, only: list[str] | None = None, quick: bool = False, com
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD if comm is None else comm
-    every = CASES + (SURFACE_CASES if comm.size == 1 else ())     # 2-D runs are serial for now
+    every = CASES + SURFACE_CASES
     cases = [c for c in every if (not only or c.name in only) and not (quick and c.long)]
     unknown = set(only or ()) - {c.name for c in every}
     if unknown:
@@ -214,7 +221,8 @@ def run_suite(out: Path, only: list[str] | None = None, quick: bool = False, com
     rows = []
     for k, case in enumerate(cases, 1):
         log.info("[%d/%d] %s: %s", k, len(cases), case.name, case.what)
-        rows.append(run_surface_case(case) if isinstance(case, SurfaceCase) else run_case(case, comm=comm))
+        rows.append(run_surface_case(case, comm=comm) if isinstance(case, SurfaceCase)
+                    else run_case(case, comm=comm))
         rows[-1]["ranks"] = comm.size
         log.info("    %s (%.1f s)", rows[-1]["verdict"], rows[-1]["wall_s"])
     if comm.rank == 0:

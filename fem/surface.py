@@ -152,53 +152,46 @@ def exchange_to_cells(cells, R, Rbar, erosion, deposition, uniform_erosion, out)
 
 
 @numba.njit(cache=True)
-def vertex_gradients(X, cells, areas, h, out, weight):
-    """out[i] ← the area-weighted mean of the P1 gradients of h over the triangles at vertex i."""
+def vertex_gradient_sums(X, cells, cells_g, areas, h, out):
+    """out[j] ← Σ |T| ∇h_T over the triangles T at the vertex whose vector node is j (divide by Σ |T|)."""
     out[:] = 0.0
-    weight[:] = 0.0
     for c in range(cells.shape[0]):
         gx, gy = p1_gradient(X, cells, h, c)
         for k in range(3):
-            i = cells[c, k]
-            out[i, 0] += areas[c] * gx
-            out[i, 1] += areas[c] * gy
-            weight[i] += areas[c]
-    for i in range(out.shape[0]):
-        if weight[i] > 0:
-            out[i, 0] /= weight[i]
-            out[i, 1] /= weight[i]
+            j = cells_g[c, k]
+            out[j, 0] += areas[c] * gx
+            out[j, 1] += areas[c] * gy
 
 
 @numba.njit(cache=True)
-def vertex_layers(cells, areas, R, mean_out, weight):
-    """mean_out[i] ← the area-weighted mean of max(R, 0) over the triangles at i."""
-    mean_out[:] = 0.0
-    weight[:] = 0.0
+def vertex_sums(cells, values, out):
+    """out[i] ← Σ values[T] over the triangles T at vertex i."""
+    out[:] = 0.0
     for c in range(cells.shape[0]):
-        r = max(R[c], 0.0)
         for k in range(3):
-            i = cells[c, k]
-            mean_out[i] += areas[c] * r
-            weight[i] += areas[c]
-    for i in range(mean_out.shape[0]):
-        if weight[i] > 0:
-            mean_out[i] /= weight[i]
+            out[cells[c, k]] += values[c]
 
 
 @numba.njit(cache=True)
-def limit_vertex_based(cells_h, cells_R, R, means, lo, hi):
-    """Kuzmin's vertex-based limiter of a DG-P1 layer, in place: each triangle's vertex values are
-    pulled towards its mean until they lie within the means of the triangles at that vertex.  Means
-    are kept (conservative), and a layer of non-negative means stays non-negative."""
-    lo[:] = np.inf
+def vertex_bounds(cells_h, cells_R, R, means, neg_lo, hi):
+    """Kuzmin's vertex bounds of a DG-P1 layer: means[c] ← triangle means, hi[i] (and −neg_lo[i]) ←
+    the largest (smallest) mean of the triangles at vertex i (both as maxima, for a max-reduction)."""
+    neg_lo[:] = -np.inf
     hi[:] = -np.inf
     for c in range(cells_h.shape[0]):
         m = (R[cells_R[c, 0]] + R[cells_R[c, 1]] + R[cells_R[c, 2]]) / 3.0
         means[c] = m
         for k in range(3):
             i = cells_h[c, k]
-            lo[i] = min(lo[i], m)
+            neg_lo[i] = max(neg_lo[i], -m)
             hi[i] = max(hi[i], m)
+
+
+@numba.njit(cache=True)
+def limit_to_bounds(cells_h, cells_R, R, means, neg_lo, hi):
+    """Kuzmin's vertex-based limiter of a DG-P1 layer, in place: each triangle's vertex values are
+    pulled towards its mean until they lie within the means of the triangles at that vertex.  Means
+    are kept (conservative), and a layer of non-negative means stays non-negative."""
     for c in range(cells_h.shape[0]):
         m = means[c]
         alpha = 1.0
@@ -208,7 +201,7 @@ def limit_vertex_based(cells_h, cells_R, R, means, lo, hi):
             if d > 1e-300:
                 alpha = min(alpha, (hi[i] - m) / d)
             elif d < -1e-300:
-                alpha = min(alpha, (lo[i] - m) / d)
+                alpha = min(alpha, (-neg_lo[i] - m) / d)
         if alpha < 1.0:
             for k in range(3):
                 j = cells_R[c, k]
@@ -231,40 +224,43 @@ class Surface:
     """The discretisation of one table: spaces, the compiled forms and the compiled kernels.
 
     State: h at the P1 vertices, R on the triangles (DG-P0, or DG-P1 with the vertex-based
-    limiter).  `rates` fills dh/dt and dR/dt.
+    limiter).  `rates` fills dh/dt and dR/dt of the owned entries.
+
+    On several ranks each rank loops over its own triangles.  A vertex on a partition edge gets its
+    steepest descent as the maximum, and its area sums as the sum, over every rank's triangles
+    (a reverse scatter), then its ghosts the result (a forward scatter).  The maximum is exact; the
+    sums and DOLFINx's facet assembly add in another order, so two ranks agree with one to round-off.
     """
 
     def __init__(self, mesh, facet_tags, sides: Sides, smodel: SurfaceModel, source=None, degree: int = 0,
                  direction: str = "vertex"):
-        if mesh.comm.size > 1:
-            raise SceneError("2-D tables run on one rank for now (the vertex Hamiltonian needs a "
-                             "max-reduction over shared vertices); run without mpirun")
         if degree not in (0, 1):
             raise SceneError(f"scheme.degree of a 2-D scene is 0 or 1, got {degree}")
+        if direction not in ("vertex", "cell"):
+            raise SceneError(f"scheme.direction is 'vertex' or 'cell', got {direction!r}")
         self.mesh, self.facet_tags, self.sides, self.smodel = mesh, facet_tags, sides, smodel
+        self.comm = mesh.comm
         self.degree = degree
         m = smodel.model
         self.Vh = compat.space_on(mesh, "CG", 1)
         self.VR = compat.space_on(mesh, "DG", degree)
         self.V0 = compat.space_on(mesh, "DG", 0)
         self.h = compat.function(self.Vh, "h")
-        if direction not in ("vertex", "cell"):
-            raise SceneError(f"scheme.direction is 'vertex' or 'cell', got {direction!r}")
         self.continuous_direction = direction == "vertex"
-        if self.continuous_direction:
-            self.Vg = compat.space_on(mesh, "CG", 1, shape=(2,))
-            self.grad_h = compat.function(self.Vg, "grad_h")
-            self._gw = np.zeros(len(self.Vh.tabulate_dof_coordinates()))
         self.R = compat.function(self.VR, "R")
         self.exch = compat.function(self.V0, "exchange")       # the R source of the exchange (P0)
         self.f = compat.function(self.V0, "source")
-        self.X = np.ascontiguousarray(self.Vh.tabulate_dof_coordinates()[:, :2])
+        # the vertices' coordinates as the mesher gave them (owned, then ghost vertices; not
+        # tabulate_dof_coordinates, whose round-off depends on each cell's vertex order)
+        self.X = np.zeros((len(self.h.x.array), 2))
+        self.X[compat.cell_dofs(self.Vh)] = compat.cell_vertex_coordinates(mesh)
         ncells = compat.owned_cells(mesh)
         self.ncells = ncells
         self.cells_h = np.ascontiguousarray(compat.cell_dofs(self.Vh, ncells), dtype=np.int64)
         self.cells_R = np.ascontiguousarray(compat.cell_dofs(self.VR, ncells), dtype=np.int64)
         self.cells_0 = np.ascontiguousarray(compat.cell_dofs(self.V0, ncells)[:, 0], dtype=np.int64)
-        self.nh, self.nR = len(self.X), self.cells_R.size
+        self.nh = compat.owned_size(self.Vh)                    # owned vertices (all, on one rank)
+        self.nR = self.cells_R.size                             # the owned triangles' R dofs
         self.R_points = self.VR.tabulate_dof_coordinates()[:, :2]
         # open-edge vertices hold h = 0
         import dolfinx.fem as dfem
@@ -279,38 +275,61 @@ class Surface:
         areas = compat.assemble_vector_array(compat.compile_form(w0 * ufl.dx))[:ncells].copy()
         self.areas_0 = areas                                  # by P0 dof
         self.areas_cell = np.ascontiguousarray(areas[self.cells_0])
-        self._mean = np.zeros(self.nh)
-        self._wt = np.zeros(self.nh)
-        self._H = np.zeros(self.nh)
+        # vertex work fields (their ghosted vectors do the reductions over the ranks)
+        self._Hf = compat.function(self.Vh, "steepest_descent")
+        self._meanf = compat.function(self.Vh, "mean_layer")
+        self._weight = self._vertex_weight(self.cells_h)
         self._Rcell = np.zeros(ncells)
         self._exch_cell = np.zeros(ncells)
-        self._lo, self._hi = np.zeros(self.nh), np.zeros(self.nh)
-        self._Rlim = np.zeros(self.nR)
+        if degree == 1:
+            self._lo = compat.function(self.Vh, "minus_lower_bound")
+            self._hi = compat.function(self.Vh, "upper_bound")
         if self.continuous_direction:
-            self._g = np.zeros((self.nh, 2))
-            # the vector space's nodes at the scalar dofs (the same cell-local order)
-            self._gdofs = np.zeros(self.nh, dtype=np.int64)
-            self._gdofs[self.cells_h] = compat.cell_dofs(self.Vg, ncells)
+            self.Vg = compat.space_on(mesh, "CG", 1, shape=(2,))
+            self.grad_h = compat.function(self.Vg, "grad_h")
+            self.cells_g = np.ascontiguousarray(compat.cell_dofs(self.Vg, ncells), dtype=np.int64)
+            # Σ|T| at each vector node: the scalar weights moved to the vector numbering
+            node = np.zeros(len(self.grad_h.x.array) // 2, dtype=np.int64)
+            node[compat.cell_dofs(self.Vg)] = compat.cell_dofs(self.Vh)
+            self._weight_g = self._weight[node][:, None]
         self._forms(ufl.TestFunction(self.VR))
         self.source = source
         # step bounds: altitudes (the h scheme) and area/perimeter (the transport; a third for DG-P1)
         xc = self.X[self.cells_h]
         e = [np.linalg.norm(xc[:, (k + 1) % 3] - xc[:, (k + 2) % 3], axis=1) for k in range(3)]
         area_c = self.areas_cell
-        self.min_altitude = float(np.min(2 * area_c / np.maximum(np.maximum(e[0], e[1]), e[2])))
-        self.area_over_perimeter = float(np.min(area_c / (e[0] + e[1] + e[2])))
+        alt = np.min(2 * area_c / np.maximum(np.maximum(e[0], e[1]), e[2]), initial=np.inf)
+        aop = np.min(area_c / (e[0] + e[1] + e[2]), initial=np.inf)
+        self.min_altitude = self.comm.allreduce(float(alt), op=MPI.MIN)
+        self.area_over_perimeter = self.comm.allreduce(float(aop), op=MPI.MIN)
         self.d_deposit = smodel.deposit_scale
         self._positive = float(m.exchange_rate(0.0)) == 0.0
         self._uniform_erosion = not self._positive             # saturated: erosion starts on R = 0
 
+    def _vertex_weight(self, cells) -> np.ndarray:
+        """Σ |T| over the triangles at each local vertex, over every rank."""
+        wf = compat.function(self.Vh, "vertex_area")
+        vertex_sums(cells, self.areas_cell, wf.x.array)
+        compat.ghost_reduce(wf, "add")
+        return wf.x.array.copy()
+
     def cell_means(self, R: np.ndarray) -> np.ndarray:
-        """The mean layer of every triangle (local cell order)."""
+        """The mean layer of every owned triangle (local cell order)."""
         return R[self.cells_R].mean(axis=1)
 
     def limit(self, R: np.ndarray) -> None:
-        """The vertex-based limiter, in place (DG-P1; nothing for DG-P0)."""
-        if self.degree == 1:
-            limit_vertex_based(self.cells_h, self.cells_R, R, self._Rcell, self._lo, self._hi)
+        """The vertex-based limiter, in place, on the owned triangles of R (DG-P1; nothing for DG-P0).
+        R holds the owned dofs; on several ranks the ghost triangles are filled first."""
+        if self.degree != 1:
+            return
+        Rf = self.R.x.array
+        Rf[: self.nR] = R[: self.nR]
+        compat.scatter_forward(self.R)
+        lo, hi = self._lo.x.array, self._hi.x.array
+        vertex_bounds(self.cells_h, self.cells_R, Rf, self._Rcell, lo, hi)
+        compat.ghost_reduce(self._lo, "max")
+        compat.ghost_reduce(self._hi, "max")
+        limit_to_bounds(self.cells_h, self.cells_R, R, self._Rcell, lo, hi)
 
     # -- forms ----------------------------------------------------------------------------
     def direction(self):
@@ -340,39 +359,57 @@ class Surface:
         self.flux_expr = Q(Rp) * s
 
     # -- the right-hand side ----------------------------------------------------------------
-    def exchange(self, h: np.ndarray, R: np.ndarray, dh: np.ndarray) -> None:
-        """dh ← dh/dt at the vertices (0 on open edges); self.exch ← the R source on the triangles."""
+    def load(self, h: np.ndarray, R: np.ndarray) -> None:
+        """h and R (owned entries) into their Functions, ghosts updated, R limited (DG-P1)."""
+        self.h.x.array[: self.nh] = h[: self.nh]
+        compat.scatter_forward(self.h)
+        Rf = self.R.x.array
+        Rf[: self.nR] = R[: self.nR]
+        if self.degree == 1:
+            self.limit(Rf)
+        compat.scatter_forward(self.R)
+
+    def exchange(self, dh: np.ndarray) -> None:
+        """dh ← dh/dt at the owned vertices (0 on open edges); self.exch ← the R source on the triangles."""
         m, theta_n = self.smodel.model, self.smodel.theta_n
-        steepest_descent(self.X, self.cells_h, h, self._H)
+        h, R = self.h.x.array, self.R.x.array
+        H = self._Hf.x.array
+        steepest_descent(self.X, self.cells_h, h, H)
+        compat.ghost_reduce(self._Hf, "max")
         self._Rcell[:] = self.cell_means(R)
-        vertex_layers(self.cells_h, self.areas_cell, self._Rcell, self._mean, self._wt)
-        excess = self._H - theta_n
+        mean = self._meanf.x.array
+        vertex_sums(self.cells_h, self.areas_cell * np.maximum(self._Rcell, 0.0), mean)
+        compat.ghost_reduce(self._meanf, "add")
+        np.divide(mean, self._weight, out=mean, where=self._weight > 0)
+        excess = H - theta_n
         if isinstance(m.exchange, SaturatedExchange):
             E_ero = m.exchange.v_uh
-            E_dep = m.exchange.v_uh * np.minimum(1.0, self._mean / self.d_deposit)
+            E_dep = m.exchange.v_uh * np.minimum(1.0, mean / self.d_deposit)
         else:
-            E_ero = E_dep = m.exchange_rate(self._mean)
+            E_ero = E_dep = m.exchange_rate(mean)
         ero = np.where(excess > 0.0, E_ero * excess, 0.0)
         dep = np.where(excess < 0.0, -E_dep * excess, 0.0)
         ero[self.fixed] = 0.0
         dep[self.fixed] = 0.0
-        dh[:] = dep - ero
-        exchange_to_cells(self.cells_h, self._Rcell, self._mean, ero, dep, self._uniform_erosion, self._exch_cell)
+        dh[:] = (dep - ero)[: self.nh]
+        exchange_to_cells(self.cells_h, self._Rcell, mean, ero, dep, self._uniform_erosion, self._exch_cell)
         self.exch.x.array[self.cells_0] = self._exch_cell
+
+    def update_direction(self) -> None:
+        """grad_h ← the area-weighted mean of the P1 gradients at each vertex (the vertex direction)."""
+        g = self.grad_h.x.array.reshape(-1, 2)
+        vertex_gradient_sums(self.X, self.cells_h, self.cells_g, self.areas_cell, self.h.x.array, g)
+        compat.ghost_reduce(self.grad_h, "add")
+        np.divide(g, self._weight_g, out=g, where=self._weight_g > 0)
 
     def rates(self, t: float, h: np.ndarray, R: np.ndarray, dh: np.ndarray, dR: np.ndarray,
               outflow: np.ndarray | None = None) -> None:
-        """dh/dt and dR/dt of the state (h, R); the outflow rate of each open side if asked."""
-        self.h.x.array[:] = h
+        """dh/dt and dR/dt of the state (h, R: owned entries); the outflow rate of each open side if
+        asked (collective: every rank computes it, `outflow` may be empty)."""
+        self.load(h, R)
         if self.continuous_direction:
-            g = self.grad_h.x.array.reshape(-1, 2)
-            vertex_gradients(self.X, self.cells_h, self.areas_cell, h, self._g, self._gw)
-            g[self._gdofs] = self._g
-        Rl = self._Rlim
-        Rl[:] = R
-        self.limit(Rl)
-        self.R.x.array[:] = Rl
-        self.exchange(h, Rl, dh)
+            self.update_direction()
+        self.exchange(dh)
         if self.source is not None:
             self.f.x.array[self.cells_0] = self.source(t)
         b = compat.assemble_vector_array(self.rhs_R)[: self.nR]
@@ -383,12 +420,14 @@ class Surface:
             dR[self.cells_R] = (12.0 * bc - 3.0 * bc.sum(axis=1, keepdims=True)) / self.areas_cell[:, None]
         if outflow is not None:
             for k, t_ in enumerate(self.sides.open_tags):
-                outflow[k] = compat.assemble_scalar(self.outflow_forms[t_])
+                value = compat.assemble_scalar(self.outflow_forms[t_])
+                if k < len(outflow):
+                    outflow[k] = value
 
     def stable_dt(self, R: np.ndarray) -> float:
         """The forward-Euler bound of both monotone parts (transport, exchange, deposition)."""
         m = self.smodel.model
-        Rmax = max(float(np.max(R, initial=0.0)), 0.0)
+        Rmax = self.comm.allreduce(max(float(np.max(R, initial=0.0)), 0.0), op=MPI.MAX)
         v = float(m.speed(Rmax))
         E = m.exchange.max_rate()
         transport = 1.0 / (v / self.area_over_perimeter + E * self.smodel.theta_n / self.d_deposit)
@@ -399,7 +438,12 @@ class Surface:
 
     # -- diagnostics -------------------------------------------------------------------------
     def mass(self, h: np.ndarray, R: np.ndarray) -> float:
-        return float(self.lumped @ h + self.areas_cell @ self.cell_means(R))
+        """Σ m_i h_i + Σ |T| R̄_T over every rank (h, R: owned entries)."""
+        return self.comm.allreduce(float(self.lumped @ h[: self.nh] + self.areas_cell @ self.cell_means(R)))
+
+    def total(self, per_cell: np.ndarray) -> float:
+        """Σ |T| u_T of a field on the owned triangles, over every rank."""
+        return self.comm.allreduce(float(self.areas_cell @ per_cell))
 
     def cell_fields(self) -> dict:
         """|∇h| and the flux vector Q(R)s on the triangles (P0, after `rates` or a state load)."""

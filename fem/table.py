@@ -206,8 +206,9 @@ def _initialize(gmsh) -> None:
 def build(spec: TableSpec, comm):
     """(mesh, facet_tags) of the table: triangles partitioned over `comm`; a built-in shape's facets are
     tagged with their side's number (1, 2, …; a disc's rim 1), a file's with OPEN or WALL."""
-    from dolfinx.io import gmshio
     import gmsh
+
+    from . import compat
 
     _validate(spec)
     if spec.file is None:
@@ -229,7 +230,7 @@ def build(spec: TableSpec, comm):
         err = comm.bcast(err, root=0)
         if err:
             raise SceneError(err)
-        mesh, _, facets = gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=2)
+        mesh, facets = compat.gmsh_mesh(gmsh.model, comm, gdim=2)
     finally:
         gmsh.model.remove()
     _check_mesh(mesh, facets, comm)
@@ -280,10 +281,12 @@ def _check_mesh(mesh, facets, comm) -> None:
 
 
 def quality(mesh) -> dict:
-    """Mesh quality that sets the explicit step: inscribed radii and the radius ratio 2r/R."""
+    """Mesh quality that sets the explicit step: inscribed radii and the radius ratio 2r/R (all ranks)."""
+    from mpi4py import MPI
+
     from . import compat
 
-    x = compat.cell_vertex_coordinates(mesh)                   # (cells, 3, 2)
+    x = compat.cell_vertex_coordinates(mesh)[: compat.owned_cells(mesh)]      # (cells, 3, 2)
     a = np.linalg.norm(x[:, 1] - x[:, 2], axis=1)
     b = np.linalg.norm(x[:, 2] - x[:, 0], axis=1)
     c = np.linalg.norm(x[:, 0] - x[:, 1], axis=1)
@@ -292,8 +295,13 @@ def quality(mesh) -> dict:
     r_in = 2 * area / (a + b + c)
     r_out = a * b * c / (4 * area)
     ratio = 2 * r_in / r_out
-    return {"triangles": int(len(area)), "r_in_min": float(r_in.min()), "r_in_mean": float(r_in.mean()),
-            "radius_ratio_min": float(ratio.min()), "radius_ratio_mean": float(ratio.mean())}
+    comm = mesh.comm
+    n = comm.allreduce(len(area))
+    return {"triangles": int(n),
+            "r_in_min": comm.allreduce(float(r_in.min(initial=np.inf)), op=MPI.MIN),
+            "r_in_mean": comm.allreduce(float(r_in.sum())) / n,
+            "radius_ratio_min": comm.allreduce(float(ratio.min(initial=np.inf)), op=MPI.MIN),
+            "radius_ratio_mean": comm.allreduce(float(ratio.sum())) / n}
 
 
 def distance_to_open_edges(points: np.ndarray, table: Outline | None, open_segments=None) -> np.ndarray:

@@ -14,7 +14,7 @@ CASES = {
     "DG-P1 explicit": ["--set", "mesh.cells=300"],
     "DG-P1 explicit, DOLFINx assembler": ["--set", "mesh.cells=300", "--set", 'scheme.assembler="dolfinx"'],
     "DG-P2 explicit": ["--set", "mesh.cells=150", "--set", "scheme.degree=2", "--set", "scheme.cfl=0.3"],
-    "SUPG-P1 implicit": ["--set", "mesh.cells=200", "--set", 'scheme.family="supg"', "--set", 'scheme.ts="cn"'],
+    "SUPG-P1 implicit": ["--set", "mesh.cells=100", "--set", 'scheme.family="supg"', "--set", 'scheme.ts="cn"'],
     "interpolated DG-P1": ["--scene", "interpolated.toml", "--set", "mesh.cells=300"],
 }
 TIMES = ["--set", 'output.times=["0.5*t1", "t1", "t_exit", "t2", "t2 + 0.2*(t_end - t2)"]']
@@ -46,3 +46,92 @@ def test_serial_equals_two_ranks(case, tmp_path):
             else:
                 assert np.max(np.abs(u - v)) <= 1e-10 * scale, (name, np.max(np.abs(u - v)), scale)
     assert abs(s1["measured"]["mass_balance"] - s2["measured"]["mass_balance"]) <= 1e-10
+
+
+# -- 2-D tables ------------------------------------------------------------------------------------
+SURFACE_SCENES = {
+    "cone, DG-P0, vertex direction": """
+[model]
+theta_n = 0.5
+eta = 0.1
+[table]
+shape = "disc"
+size = [20.0]
+cell_size = 2.0
+[heap]
+h0 = "theta_max * delta"
+[output]
+times = ["t1", "t2"]
+""",
+    "cone, DG-P1 with its limiter": """
+[model]
+theta_n = 0.5
+eta = 0.1
+[table]
+shape = "disc"
+size = [20.0]
+cell_size = 2.5
+[heap]
+h0 = "theta_max * delta"
+[scheme]
+degree = 1
+[output]
+times = ["t1", "t2"]
+""",
+    "poured, interpolated, a wall, cell direction": """
+[model]
+exchange = "interpolated"
+xi_prime = 3.0
+theta_n = 0.5
+eta = 0.1
+[table]
+shape = "rectangle"
+size = [20.0, 16.0]
+angle = 30.0
+cell_size = 2.0
+walls = ["left"]
+[heap]
+h0 = "0.3 * delta"
+source = "0.05 * max(0, 4 - r)"
+[scheme]
+direction = "cell"
+[output]
+times = ["t1", "t2"]
+""",
+}
+
+
+@pytest.mark.parametrize("case", list(SURFACE_SCENES))
+def test_a_2d_table_on_two_ranks_equals_one(case, tmp_path):
+    """The same table, steps and fields on two ranks as on one, written in the same canonical order.
+    The steepest descent is a max over the ranks (exact); the vertex sums and DOLFINx's facet
+    assembly add in another order, so R agrees to round-off (about 1e-15), not bitwise."""
+    import h5py
+
+    scene_file = tmp_path / "scene.toml"
+    scene_file.write_text(SURFACE_SCENES[case])
+    runs = {}
+    for ranks in (None, 2):
+        out = tmp_path / f"ranks{ranks or 1}"
+        proc = run_cli("run", scene_file, "--quiet", "--out", out, ranks=ranks)
+        assert proc.returncode == 0, proc.stderr
+        runs[ranks or 1] = out
+    s1, s2 = summary(runs[1]), summary(runs[2])
+    assert (s1["ranks"], s2["ranks"]) == (1, 2)
+    assert (s1["steps"], s1["triangles"], s1["vertices"]) == (s2["steps"], s2["triangles"], s2["vertices"])
+    for out in runs.values():                    # the XDMF declares the triangles, not the R dofs
+        xml = (out / "fields.xdmf").read_text()
+        assert f'NumberOfElements="{s1["triangles"]}"' in xml and f'Dimensions="{s1["vertices"]} 3"' in xml
+    with h5py.File(runs[1] / "fields.h5") as a, h5py.File(runs[2] / "fields.h5") as b:
+        assert np.array_equal(a["mesh/geometry"][()], b["mesh/geometry"][()])
+        assert np.array_equal(a["mesh/topology"][()], b["mesh/topology"][()])
+        frames = sorted(k for k in a if k.startswith("frame"))
+        assert frames == sorted(k for k in b if k.startswith("frame")) and len(frames) == 2
+        for k in frames:
+            for name in ("h", "R", "slope", "flux"):
+                u, v = a[k][name][()], b[k][name][()]
+                scale = max(float(np.max(np.abs(u))), 1e-300)
+                assert np.max(np.abs(u - v)) <= 1e-12 * scale, (k, name, np.max(np.abs(u - v)) / scale)
+    for side, q in s1["outflow"].items():
+        assert abs(q - s2["outflow"][side]) <= 1e-12 * max(abs(q), 1e-300)
+    assert abs(s2["mass_balance_rel"]) <= 1e-10 and s2["min_R"] >= 0.0

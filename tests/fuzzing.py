@@ -18,9 +18,7 @@ Used by tests/test_fuzz.py (about 200 examples, fixed seed) and runs/fuzz_report
 from __future__ import annotations
 
 import contextlib
-import io
 import json
-import logging
 import math
 import signal
 import traceback
@@ -29,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 from hypothesis import strategies as st
+
+from in_process import run_fem
 
 VALID = {
     "model.exchange": st.sampled_from(["saturated", "interpolated"]),
@@ -285,10 +285,6 @@ def _finite(obj) -> bool:
 
 def run_example(ex: Example, folder: Path, timeout: int = 60) -> Outcome:
     """Run one example in `folder` (its working directory) and judge it."""
-    import os
-
-    from fem import cli
-
     folder.mkdir(parents=True, exist_ok=True)
     mesh_path = write_mesh(ex.mesh, folder, float(ex.values.get("cell.L", 1000.0))
                            if isinstance(ex.values.get("cell.L"), float) and math.isfinite(ex.values["cell.L"])
@@ -302,30 +298,15 @@ def run_example(ex: Example, folder: Path, timeout: int = 60) -> Outcome:
         argv += ["--set", s]
     argv += ex.flags
     before = set(p.name for p in folder.iterdir())
-    fem_log = logging.getLogger("fem")               # cli.main configures it: put it back afterwards
-    saved = (list(fem_log.handlers), fem_log.level, fem_log.propagate)
-    err = io.StringIO()
-    cwd = os.getcwd()
-    code, why = None, ""
+    code, why, stderr = None, "", ""
     try:
-        os.chdir(folder)
-        with _alarm(timeout), contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            try:
-                code = cli.main(argv)
-            except SystemExit as exc:
-                code = exc.code
+        with _alarm(timeout):
+            proc = run_fem(*argv, cwd=folder)
+        code, stderr = proc.returncode, proc.stderr
     except Hang as exc:
         why = f"hang: {exc}"
     except Exception:                              # noqa: BLE001 (a traceback is the finding)
         why = "traceback: " + traceback.format_exc(limit=8)
-    finally:
-        os.chdir(cwd)
-        from petsc4py import PETSc
-
-        PETSc.Options().clear()                    # no example's options reach the next one
-        fem_log.handlers[:], fem_log.propagate = saved[0], saved[2]
-        fem_log.setLevel(saved[1])
-    stderr = err.getvalue()
     if not why:
         why = _judge(code, stderr, out, folder, before)
     return Outcome(not why, code, why, stderr, argv, text)

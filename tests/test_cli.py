@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from fem import SolverError
-from conftest import OPEN_CELL, run_cli, small_scene, summary
+from conftest import OPEN_CELL, REPO, run_cli, small_scene, summary
+from in_process import run_fem
 
 QUICK = ["--set", "mesh.cells=50", "--set", 'output.times=["0.25*t1"]', "--quiet"]
 
@@ -91,7 +92,7 @@ def test_bad_scene(case, tmp_path):
         meshio.write(tmp_path / "bad_cells.xdmf", meshio.Mesh(np.stack([x, 0 * x], axis=1), [("line", cells)]))
     path = write(tmp_path, BAD_SCENES[case])
     out = tmp_path / "out"
-    proc = run_cli("run", path, "--out", out, "--quiet")
+    proc = run_fem("run", path, "--out", out, "--quiet", cwd=REPO)   # in this process: 50 cases, no start-ups
     assert proc.returncode == 2, (case, proc.stdout, proc.stderr)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("fem: error:"), (case, proc.stderr)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, find, given, settings
 
 import fuzzing
 
@@ -17,17 +17,14 @@ _count = itertools.count()
 
 
 def test_the_fuzzer_makes_valid_and_invalid_examples(tmp_path):
-    """The generator reaches both outcomes (so the property below tests runs, not just refusals)."""
-    codes = set()
-
-    @settings(max_examples=40, derandomize=True, database=None, deadline=None,
-              suppress_health_check=list(HealthCheck))
-    @given(fuzzing.examples())
-    def collect(ex):
-        codes.add(fuzzing.run_example(ex, tmp_path / f"e{next(_count)}").code)
-
-    collect()
-    assert {0, 2} <= codes
+    """The generator reaches both outcomes (so the property below tests runs, not just refusals):
+    among its first 40 examples there is one that runs (exit 0) and one that is refused (exit 2)."""
+    for code in (0, 2):
+        found = find(fuzzing.examples(), lambda ex, code=code: fuzzing.run_example(
+                         ex, tmp_path / f"e{next(_count)}").code == code,
+                     settings=settings(max_examples=40, derandomize=True, database=None, deadline=None, phases=[Phase.generate],
+                                       suppress_health_check=list(HealthCheck)))
+        assert isinstance(found, fuzzing.Example)
 
 
 def _check(ex) -> None:

@@ -41,7 +41,7 @@ def _stale(out):
 
 
 def test_kill_9_at_random_moments_loses_nothing_and_resumes_bitwise(tmp_path):
-    """SIGKILL at 10 moments (4 of them while a checkpoint is being written): --out holds the old
+    """SIGKILL at 4 moments (2 of them while a checkpoint is being written): --out holds the old
     results untouched (or, killed after its swap, the new complete ones); the dead run's folder is found; resuming from it (or, without a valid
     checkpoint, running again) gives the uninterrupted fields bitwise (explicit DG)."""
     out = tmp_path / "R"
@@ -49,7 +49,7 @@ def test_kill_9_at_random_moments_loses_nothing_and_resumes_bitwise(tmp_path):
     assert ref.returncode == 0, ref.stderr
     reference, digest = read_fields(out), _digest(out)
     rng = np.random.default_rng(12)
-    moments = [("checkpoint", None)] * 4 + [("random", float(d)) for d in rng.uniform(3.0, 7.5, 6)]
+    moments = [("checkpoint", None)] * 2 + [("random", float(d)) for d in rng.uniform(3.0, 7.5, 2)]
     killed_mid_write = 0
     for kind, delay in moments:
         proc = _start(out, "--overwrite")

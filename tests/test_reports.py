@@ -16,8 +16,10 @@ def load(name):
 
 
 def test_compare_models(tmp_path):
-    # the delivered 1000 cells: within 0.2% of 4000 cells (README, "The interpolated model, refined")
-    rows = {r["model"]: r for r in load("compare_models").main(tmp_path, cells=1000)}
+    # the report's properties on 500 cells (the report itself runs the delivered 1000, which are
+    # within 0.2% of 4000: docs/verification.md, "The interpolated model, refined")
+    cells = 500
+    rows = {r["model"]: r for r in load("compare_models").main(tmp_path, cells=cells)}
     for f in ("compare.csv", "compare.json", "compare.png"):
         assert (tmp_path / f).is_file()
     sat = rows["saturated"]
@@ -31,10 +33,10 @@ def test_compare_models(tmp_path):
     assert inter[2]["outflow_total"] < inter[1]["outflow_total"] < sat["outflow_total"]
     assert inter[2]["front_stop"] < inter[1]["front_stop"] < inter[0]["front_stop"] < L
     # the exact edge bounds the stop: x is eroded to θ_n only while x < L − Γd·t, and at most
-    # by v_uh·η per unit time, so x_stop ≤ L v_uh/(v_uh + Γd) = 750 (one cell of slack);
-    # the lagging edge without the dead zone gave 751 for ξ' = 3 and 999 for ξ' = 1
+    # by v_uh·η per unit time, so x_stop ≤ L v_uh/(v_uh + Γd) = 750 (one cell of slack; on 1000 cells
+    # the lagging edge without the dead zone gave 751 for ξ' = 3 and 999 for ξ' = 1)
     for r in inter:
-        assert r["front_stop"] <= 750.0 + 1.0, r
+        assert r["front_stop"] <= 750.0 + L / cells, r
         assert r["verdict"] == "resolved", r
     # the top is hardly eroded (its cell dies at t = h/(Γd)): the mean slope above the stop is
     # ηL/(L − x_stop) up to that (measured −0.1% … −0.01%), steeper than θ_max

@@ -14,7 +14,8 @@ from conftest import OPEN_CELL, REPO, cli_env, run_cli, summary
 
 SMALL = ["--quiet", "--set", "mesh.cells=200"]
 HALF, FULL = 'output.times=["0.5*t1", "t1"]', 'output.times=["0.5*t1", "t1", "t2"]'
-SCHEMES = {"DG-P1 ssp": [], "SUPG-P1 cn": ["--set", 'scheme.family="supg"', "--set", 'scheme.ts="cn"']}
+SCHEMES = {"DG-P1 ssp": [], "SUPG-P1 cn": ["--set", 'scheme.family="supg"', "--set", 'scheme.ts="cn"',
+                                               "--set", "mesh.cells=100"]}     # implicit: fewer steps
 
 
 def assert_same_run(a, b, rtol=1e-13):

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from in_process import run_fem
+
 GOOD = """
 [model]
 theta_n = 0.5
@@ -21,13 +23,16 @@ times = [1.0]
 """
 
 
-def _fem(tmp_path: Path, scene: str, *extra: str):
+def _fem(tmp_path: Path, scene: str, *extra: str, process: bool = False):
+    """`fem run` on the scene: in this process (the bad inputs), or as a new process (process=True)."""
     path = tmp_path / "scene.toml"
     path.write_text(scene)
     out = tmp_path / "out"
-    p = subprocess.run([sys.executable, "-m", "fem", "run", str(path), "--out", str(out), "--quiet", *extra],
-                       capture_output=True, text=True, timeout=300)
-    return p, out
+    argv = ["run", str(path), "--out", str(out), "--quiet", *extra]
+    if process:
+        return subprocess.run([sys.executable, "-m", "fem", *argv], capture_output=True, text=True,
+                              timeout=300), out
+    return run_fem(*argv), out
 
 
 def _one_error_line(p, out, fragment: str):
@@ -65,7 +70,7 @@ def _gmsh_file(tmp_path: Path, quads: bool) -> Path:
 
 
 def test_good_scene_runs(tmp_path):
-    p, out = _fem(tmp_path, GOOD)
+    p, out = _fem(tmp_path, GOOD, process=True)
     assert p.returncode == 0, p.stderr
     assert (out / "fields.xdmf").is_file() and (out / "summary.json").is_file() and (out / "table.xdmf").is_file()
 

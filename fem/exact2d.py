@@ -13,6 +13,7 @@ import numpy as np
 
 from . import analytic, heap, radial
 from . import scene as scene_mod
+from .errors import SceneError
 
 MODEL = {"exchange": "saturated", "velocity": "linear", "v_uh": 3.0, "eta": 0.1, "theta_n": 0.5}
 
@@ -27,6 +28,13 @@ def strip_scene(angle: float = 0.0, cell: float = 1.25, degree: int = 0, width: 
     }, name=f"strip{angle:g}")
 
 
+def _one_rank(surf) -> None:
+    """The errors here compare local arrays with the exact fields: one rank only (a 2-rank run is
+    checked against a serial one by tests/test_mpi.py instead)."""
+    if surf.comm.size > 1:
+        raise SceneError("fem.exact2d measures errors on one rank; run it without mpirun")
+
+
 def rel_l1(weights, value, exact) -> float:
     return float(np.sum(weights * np.abs(value - exact)) / np.sum(weights * np.abs(exact)))
 
@@ -35,6 +43,7 @@ def strip_errors(sc: heap.SurfaceScene):
     """(result, [(rel. L1 of R, rel. L1 of h) at each output time]) against the open cell."""
     r = heap.run(sc)
     surf = r.surface
+    _one_rank(surf)
     L = sc.table.size[1]
     cell = scene_mod.Scene(model=sc.model, cell=scene_mod.CellSpec(L=L)).open_cell()
     a = np.radians(sc.table.angle)
@@ -62,6 +71,7 @@ def cone_errors(sc: heap.SurfaceScene, annuli: int = 2000):
     """(result, reference, rel. L1 of R at each output time, rel. L1 of h at the last)."""
     r = heap.run(sc)
     surf = r.surface
+    _one_rank(surf)
     L = sc.table.size[0]
     ref = radial.cone(sc.surface_model(), L, r.times, cells=annuli)
     centroids = surf.X[surf.cells_h].mean(axis=1)
@@ -99,6 +109,7 @@ def rain_equilibrium(result) -> dict:
     Q away from the diagonal ridges (two cells) and the first cell at the edge; h everywhere, ridges
     included; the outflow rate at the end against the input."""
     sc, surf = result.scene, result.surface
+    _one_rank(surf)
     L, cell, f0 = 0.5 * sc.table.size[0], sc.table.cell_size, float(sc.heap.source)
     X = surf.X
     delta = L - np.maximum(np.abs(X[:, 0]), np.abs(X[:, 1]))
@@ -124,6 +135,7 @@ def poured_equilibrium(result, source_radius: float, bins: int = 8) -> dict:
     """The last frame of a poured open disc against h = θ_n (L − r) and Q(R) = F/(2πr), outside the
     source and its first two cells, and the outflow rate at the end against F."""
     sc, surf = result.scene, result.surface
+    _one_rank(surf)
     L = sc.table.size[0]
     F = result.summary["poured"] / result.summary["t_final"]          # a constant source
     R = surf.cell_means(result.frames["R"][-1])

@@ -302,11 +302,12 @@ class SurfaceStepper:
             self.steps += 1
             self.surf.limit(self.X.getArray()[self.nh:self.nh + self.nR])
             h, R, _ = self.state
-            local = float(R.min(initial=0.0)) if np.isfinite(float(h.sum())) else -np.inf
-            Rmin = self.comm.allreduce(local, op=MPI.MIN)
-            self.min_R = min(self.min_R, Rmin)
-            if not np.isfinite(Rmin):
+            # a flag, not the minimum: a NaN on one rank would drop out of a MIN reduction
+            finite = bool(np.isfinite(float(h.sum())) and np.isfinite(float(R.sum())))
+            if not self.comm.allreduce(finite, op=MPI.LAND):
                 raise SolverError(f"the 2-D state is not finite at t = {self.t:.6g} (step {self.steps})")
+            Rmin = self.comm.allreduce(float(R.min(initial=0.0)), op=MPI.MIN)
+            self.min_R = min(self.min_R, Rmin)
             if each_step is not None:
                 each_step(self)
             if self.progress is not None:
@@ -520,20 +521,25 @@ class SurfaceXDMF:
     of CanonicalTable."""
 
     def __init__(self, path: Path, surf):
+        from .errors import on_rank0
+
         self.path, self.surf = Path(path), surf
         self.h5name = self.path.with_suffix(".h5").name
         self.table = CanonicalTable(surf)
-        self.rank0 = surf.comm.rank == 0
         self.h5 = None
-        if self.rank0:
-            import h5py
-
-            self.h5 = h5py.File(self.path.with_suffix(".h5"), "w")
-            X = np.zeros((len(self.table.geometry), 3))
-            X[:, :2] = self.table.geometry
-            self.h5["mesh/geometry"] = X
-            self.h5["mesh/topology"] = self.table.topology.astype(np.int64)
         self.frames: list[tuple[float, int]] = []
+        # rank 0 writes; an OSError there (a full disk) is one SceneError on every rank
+        self._on_rank0 = lambda what, fn, *args: on_rank0(surf.comm, what, fn, *args)
+        self._on_rank0(str(self.path.with_suffix(".h5")), self._open)
+
+    def _open(self) -> None:
+        import h5py
+
+        self.h5 = h5py.File(self.path.with_suffix(".h5"), "w")
+        X = np.zeros((len(self.table.geometry), 3))
+        X[:, :2] = self.table.geometry
+        self.h5["mesh/geometry"] = X
+        self.h5["mesh/topology"] = self.table.topology.astype(np.int64)
 
     def write(self, t: float, h, R) -> None:
         surf = self.surf
@@ -548,12 +554,14 @@ class SurfaceXDMF:
                 "slope": self.table.cells(cf["slope"].x.array[surf.cells_0]),
                 "flux": self.table.cells(np.hstack([flux, np.zeros((len(flux), 1))]))}
         self.frames.append((float(t), k))
-        if self.rank0:
-            g = self.h5.create_group(f"frame{k}")
-            for name, values in data.items():
-                g[name] = values
-            self.h5.flush()
-            self._write_xml()
+        self._on_rank0(str(self.path), self._write_frame, k, data)
+
+    def _write_frame(self, k: int, data: dict) -> None:
+        g = self.h5.create_group(f"frame{k}")
+        for name, values in data.items():
+            g[name] = values
+        self.h5.flush()
+        self._write_xml()
 
     def _write_xml(self) -> None:
         n, c = len(self.table.geometry), len(self.table.topology)
@@ -579,5 +587,7 @@ class SurfaceXDMF:
         self.path.write_text(xml)
 
     def close(self) -> None:
-        if self.h5 is not None:
-            self.h5.close()
+        def shut():
+            if self.h5 is not None:
+                self.h5.close()
+        self._on_rank0(str(self.path.with_suffix(".h5")), shut)

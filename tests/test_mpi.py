@@ -49,35 +49,22 @@ def test_serial_equals_two_ranks(case, tmp_path):
 
 
 # -- 2-D tables ------------------------------------------------------------------------------------
+CONE = """
+[model]
+theta_n = 0.5
+eta = 0.1
+[table]
+shape = "disc"
+size = [20.0]
+cell_size = {cell}
+[heap]
+h0 = "theta_max * delta"
+{scheme}[output]
+times = ["t1", "t2"]
+"""
 SURFACE_SCENES = {
-    "cone, DG-P0, vertex direction": """
-[model]
-theta_n = 0.5
-eta = 0.1
-[table]
-shape = "disc"
-size = [20.0]
-cell_size = 2.0
-[heap]
-h0 = "theta_max * delta"
-[output]
-times = ["t1", "t2"]
-""",
-    "cone, DG-P1 with its limiter": """
-[model]
-theta_n = 0.5
-eta = 0.1
-[table]
-shape = "disc"
-size = [20.0]
-cell_size = 2.5
-[heap]
-h0 = "theta_max * delta"
-[scheme]
-degree = 1
-[output]
-times = ["t1", "t2"]
-""",
+    "cone, DG-P0, vertex direction": CONE.format(cell=2.0, scheme=""),
+    "cone, DG-P1 with its limiter": CONE.format(cell=2.5, scheme="[scheme]\ndegree = 1\n"),
     "poured, interpolated, a wall, cell direction": """
 [model]
 exchange = "interpolated"

@@ -81,7 +81,7 @@ def test_cone_converges_to_the_radial_reduction():
     of its error) falling at first order; the outflow rate at the end within 10% of the reference.
 
     R itself is 3–11% off at cell 1.5 d on this 40 d disc and converges slowly: the vertex
-    Hamiltonian overestimates |∇h| by O(θ(Δ/r)²) on the curved level sets, and the exchange is
+    Hamiltonian overestimates |∇h| at first order in Δ/r on the curved level sets, and the exchange is
     E(|∇h| − θ_n) with θ_max/η = 6, so R gains too much (docs/2d.md, "What is not done yet")."""
     sizes = [3.0, 2.0, 1.5]
     errs, ehs, excess = [], [], []

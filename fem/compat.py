@@ -90,10 +90,11 @@ def gmsh_mesh(model, comm: MPI.Comm, gdim: int = 2):
 def ghost_reduce(f, op: str) -> None:
     """f's owned entries ← the sum ("add") or maximum ("max") of every rank's local entry of that
     dof, and its ghosts ← the result (nothing to do on one rank)."""
+    modes = {"add": PETSc.InsertMode.ADD_VALUES, "max": PETSc.InsertMode.MAX_VALUES}
+    mode = modes[op]
     if f.function_space.mesh.comm.size == 1:
         return
     vec = petsc_vector(f)
-    mode = PETSc.InsertMode.ADD_VALUES if op == "add" else PETSc.InsertMode.MAX_VALUES
     vec.ghostUpdate(addv=mode, mode=PETSc.ScatterMode.REVERSE)
     vec.ghostUpdate(addv=PETSc.InsertMode.INSERT_VALUES, mode=PETSc.ScatterMode.FORWARD)
 

@@ -334,7 +334,7 @@ def _check_everywhere(comm, bad_local: bool, message: str) -> None:
 
 def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = False, comm=None) -> SurfaceResult:
     """Run a 2-D scene; with `out`, write fields.xdmf, table.xdmf, outflow.csv and summary.json there."""
-    from . import io, table as T
+    from . import compat, io, table as T
     from .run import Progress
     from .surface import Surface
 
@@ -421,7 +421,7 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
         if folder is not None:
             if writer is not None:
                 writer.close()
-            compat_write_table(folder.path, mesh, tags)
+            compat.write_xdmf_mesh_tags(str(folder.path / "table.xdmf"), mesh, tags)   # collective
             io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, surf)
             result.out_dir = folder.commit()
             folder = None
@@ -444,13 +444,6 @@ def _poured(surf, result) -> float:
         return rates[0] * (t[-1] - t[0])
     vals = np.array([surf.total(surf.source(tt)) for tt in t])
     return float(np.trapz(vals, t) if hasattr(np, "trapz") else np.trapezoid(vals, t))
-
-
-def compat_write_table(path: Path, mesh, tags) -> None:
-    """table.xdmf: the mesh and its side tags (collective)."""
-    from . import compat
-
-    compat.write_xdmf_mesh_tags(str(path / "table.xdmf"), mesh, tags)
 
 
 def _write_outputs(path: Path, result: SurfaceResult, surf) -> None:

@@ -18,6 +18,7 @@ A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
     [scheme]
     degree = 0               # R in DG-P0 (monotone), or DG-P1 (vertex-based limiter)
     direction = "vertex"     # s from the vertex-averaged ∇h (continuous P1), or "cell" (each triangle's ∇h)
+    hamiltonian = "corrected"  # |∇h| at the vertices: Hopf–Lax on curvature-corrected values, or "hopf-lax"
     cfl = 0.9                # Δt = cfl × (the SSP coefficient) × the forward-Euler bound (fem.surface)
     epsilon = 1e-3           # the direction's regularisation, ε/θ_n
     [output]
@@ -60,6 +61,7 @@ class HeapSpec:
 class SurfaceScheme:
     degree: int = 0
     direction: str = "vertex"
+    hamiltonian: str = "corrected"
     cfl: float = 0.9
     epsilon: float = 1e-3
 
@@ -166,6 +168,8 @@ def _typed(sec, key, value, annotation):
 def _validate(sc: SurfaceScene) -> None:
     if not (0 < sc.scheme.cfl <= 1):
         raise SceneError(f"scheme.cfl must be in (0, 1] (1 is the monotone bound), got {sc.scheme.cfl}")
+    if sc.scheme.hamiltonian not in ("corrected", "hopf-lax"):
+        raise SceneError(f"scheme.hamiltonian is 'corrected' or 'hopf-lax', got {sc.scheme.hamiltonian!r}")
     if not (0 < sc.scheme.epsilon < 0.1):
         raise SceneError(f"scheme.epsilon must be in (0, 0.1), got {sc.scheme.epsilon}")
     if sc.output.records < 2:
@@ -345,7 +349,7 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
         mesh, tags, sides, delta_of = build_table(sc.table, comm)
         names = sc.names()
         surf = Surface(mesh, tags, sides, sc.surface_model(), degree=sc.scheme.degree,
-                       direction=sc.scheme.direction)
+                       direction=sc.scheme.direction, hamiltonian=sc.scheme.hamiltonian)
         if not sides.open_tags and sc.heap.source in (0, 0.0):
             raise SceneError("the table has no open edge and the heap no source: nothing can move; "
                              "open a side (table.walls) or pour (heap.source)")

@@ -131,6 +131,56 @@ def steepest_descent(X, cells, h, out):
                 out[i] = val
 
 
+@numba.njit(cache=True, inline="always")
+def minmod3(a, b, c):
+    """The smallest of three numbers of one sign, else 0."""
+    if a > 0.0 and b > 0.0 and c > 0.0:
+        return min(a, b, c)
+    if a < 0.0 and b < 0.0 and c < 0.0:
+        return max(a, b, c)
+    return 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def curvature_correction(h, g, i, j, ux, uy):
+    """½ d·D²h·d along the edge d = x_j − x_i, the minmod of three estimates that agree on a smooth
+    heap (½ d·(g_j − g_i), h_j − h_i − g_i·d and g_j·d − (h_j − h_i)) and not across a kink."""
+    dh = h[j] - h[i]
+    gi = g[i, 0] * ux + g[i, 1] * uy
+    gj = g[j, 0] * ux + g[j, 1] * uy
+    return minmod3(0.5 * (gj - gi), dh - gi, gj - dh)
+
+
+@numba.njit(cache=True)
+def corrected_descent(X, cells, h, g, out):
+    """out[i] ← the 1-ring Hopf–Lax descent of i on curvature-corrected neighbour values (module doc):
+    h_j − ½ d·D²h·d (`curvature_correction`), g the vertex-averaged gradients."""
+    out[:] = 0.0
+    for c in range(cells.shape[0]):
+        for k in range(3):
+            i = cells[c, k]
+            j = cells[c, (k + 1) % 3]
+            l = cells[c, (k + 2) % 3]
+            ux, uy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
+            wx, wy = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1]
+            dj = h[j] - h[i] - curvature_correction(h, g, i, j, ux, uy)
+            dl = h[l] - h[i] - curvature_correction(h, g, i, l, wx, wy)
+            orient = ux * wy - uy * wx
+            gx, gy = (dj * wy - dl * uy) / orient, (ux * dl - wx * dj) / orient
+            lu = math.sqrt(ux * ux + uy * uy)
+            lw = math.sqrt(wx * wx + wy * wy)
+            val = max(-dj / lu, -dl / lw)
+            dx, dy = -gx, -gy
+            cu = ux * dy - uy * dx
+            cw = dx * wy - dy * wx
+            if cu * orient >= 0.0 and cw * orient >= 0.0:
+                m = math.sqrt(gx * gx + gy * gy)
+                if m > val:
+                    val = m
+            if val > out[i]:
+                out[i] = val
+
+
 @numba.njit(cache=True)
 def exchange_to_cells(cells, R, Rbar, erosion, deposition, uniform_erosion, out):
     """out[c] ← the exchange source of triangle c (per unit area) from the vertex rates.
@@ -233,11 +283,14 @@ class Surface:
     """
 
     def __init__(self, mesh, facet_tags, sides: Sides, smodel: SurfaceModel, source=None, degree: int = 0,
-                 direction: str = "vertex"):
+                 direction: str = "vertex", hamiltonian: str = "corrected"):
         if degree not in (0, 1):
             raise SceneError(f"scheme.degree of a 2-D scene is 0 or 1, got {degree}")
         if direction not in ("vertex", "cell"):
             raise SceneError(f"scheme.direction is 'vertex' or 'cell', got {direction!r}")
+        if hamiltonian not in ("corrected", "hopf-lax"):
+            raise SceneError(f"scheme.hamiltonian is 'corrected' or 'hopf-lax', got {hamiltonian!r}")
+        self.corrected = hamiltonian == "corrected"
         self.mesh, self.facet_tags, self.sides, self.smodel = mesh, facet_tags, sides, smodel
         self.comm = mesh.comm
         self.degree = degree
@@ -284,7 +337,7 @@ class Surface:
         if degree == 1:
             self._lo = compat.function(self.Vh, "minus_lower_bound")
             self._hi = compat.function(self.Vh, "upper_bound")
-        if self.continuous_direction:
+        if self.continuous_direction or self.corrected:
             self.Vg = compat.space_on(mesh, "CG", 1, shape=(2,))
             self.grad_h = compat.function(self.Vg, "grad_h")
             self.cells_g = np.ascontiguousarray(compat.cell_dofs(self.Vg, ncells), dtype=np.int64)
@@ -292,6 +345,8 @@ class Surface:
             node = np.zeros(len(self.grad_h.x.array) // 2, dtype=np.int64)
             node[compat.cell_dofs(self.Vg)] = compat.cell_dofs(self.Vh)
             self._weight_g = self._weight[node][:, None]
+            self._node_of_vertex = np.empty_like(node)          # vertex i's row in grad_h
+            self._node_of_vertex[node] = np.arange(len(node))
         self._forms(ufl.TestFunction(self.VR))
         self.source = source
         # step bounds: altitudes (the h scheme) and area/perimeter (the transport; a third for DG-P1)
@@ -374,7 +429,13 @@ class Surface:
         m, theta_n = self.smodel.model, self.smodel.theta_n
         h, R = self.h.x.array, self.R.x.array
         H = self._Hf.x.array
-        steepest_descent(self.X, self.cells_h, h, H)
+        if self.corrected:
+            if not self.continuous_direction:
+                self.update_direction()
+            g = self.grad_h.x.array.reshape(-1, 2)[self._node_of_vertex]
+            corrected_descent(self.X, self.cells_h, h, g, H)
+        else:
+            steepest_descent(self.X, self.cells_h, h, H)
         compat.ghost_reduce(self._Hf, "max")
         self._Rcell[:] = self.cell_means(R)
         mean = self._meanf.x.array

@@ -2,26 +2,35 @@
 
 ∂h/∂t = −E(|∇h| − θ_n) with a constant E has the Hopf–Lax solution
 h(x, t) = min_{|y − x| ≤ Et, y ∈ Ω} h₀(y) + Eθ_n t (walls: the ball is cut by the table, Ω convex).
-Here the vertex Hamiltonian of fem.surface is stepped alone (forward Euler at the monotone
-bound) on unstructured, rotated rectangles, against that formula.
+Here the vertex Hamiltonians of fem.surface (the monotone Hopf–Lax one and the curvature-corrected
+one) are stepped alone (forward Euler at the monotone bound) on unstructured, rotated rectangles,
+against that formula.  On a smooth heap (a cone) the corrected one is second order where Hopf–Lax
+is first.
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fem.surface import steepest_descent
+from fem.surface import corrected_descent, steepest_descent, vertex_gradient_sums, vertex_sums
+
+HAMILTONIANS = ("hopf-lax", "corrected")
 
 E, THETA, THETA_N = 3.0, 0.6, 0.5
 
 
 def _rectangle(cell, angle):
+    from fem import table
+
+    return _vertices_and_triangles(table.TableSpec(shape="rectangle", size=(100.0, 60.0), angle=angle,
+                                                   cell_size=cell, walls=("left", "right", "top", "bottom")))
+
+
+def _vertices_and_triangles(spec):
     from mpi4py import MPI
 
     from fem import table
 
-    spec = table.TableSpec(shape="rectangle", size=(100.0, 60.0), angle=angle, cell_size=cell,
-                           walls=("left", "right", "top", "bottom"))
     mesh, _ = table.build(spec, MPI.COMM_SELF)
     from fem import compat
 
@@ -31,7 +40,29 @@ def _rectangle(cell, angle):
     return X, cells
 
 
-def _evolve(X, cells, h0, t_end):
+def _areas(X, cells):
+    xc = X[cells]
+    u, v = xc[:, 1] - xc[:, 0], xc[:, 2] - xc[:, 0]
+    return 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+
+
+def _descent(hamiltonian, X, cells):
+    """H(h, out): out ← Ĥ of the P1 field h at every vertex."""
+    if hamiltonian == "hopf-lax":
+        return lambda h, out: steepest_descent(X, cells, h, out)
+    area = _areas(X, cells)
+    weight = np.zeros(len(X))
+    vertex_sums(cells, area, weight)
+    g = np.zeros((len(X), 2))
+
+    def corrected(h, out):
+        vertex_gradient_sums(X, cells, cells, area, h, g)        # the vertex-averaged gradient
+        corrected_descent(X, cells, h, g / weight[:, None], out)
+    return corrected
+
+
+def _evolve(X, cells, h0, t_end, hamiltonian="hopf-lax"):
+    descent = _descent(hamiltonian, X, cells)
     xc = X[cells]
     e = [np.linalg.norm(xc[:, (k + 1) % 3] - xc[:, (k + 2) % 3], axis=1) for k in range(3)]
     u, v = xc[:, 1] - xc[:, 0], xc[:, 2] - xc[:, 0]
@@ -41,7 +72,7 @@ def _evolve(X, cells, h0, t_end):
     h, H, t = h0.copy(), np.zeros_like(h0), 0.0
     while t < t_end - 1e-12:
         step = min(dt, t_end - t)
-        steepest_descent(X, cells, h, H)
+        descent(h, H)
         h = h - step * E * (H - THETA_N)
         t += step
     return h
@@ -52,13 +83,14 @@ def _along(X, angle):
     return X[:, 0] * np.cos(a) + X[:, 1] * np.sin(a)          # the rectangle's own x
 
 
+@pytest.mark.parametrize("hamiltonian", HAMILTONIANS)
 @pytest.mark.parametrize("angle", [0.0, 30.0])
-def test_ridge_stays_sharp_and_in_place(angle):
+def test_ridge_stays_sharp_and_in_place(angle, hamiltonian):
     """h₀ = θ(a − |ξ|): the exact h is θ max(a − |ξ| − Et, 0) + Eθ_n t, a ridge at ξ = 0 for all t."""
     X, cells = _rectangle(2.0, angle)
     xi = _along(X, angle)
     a, t, cell = 50.0, 4.0, 2.0
-    h = _evolve(X, cells, THETA * (a - np.abs(xi)), t)
+    h = _evolve(X, cells, THETA * (a - np.abs(xi)), t, hamiltonian)
     exact = THETA * np.maximum(a - np.abs(xi) - E * t, 0.0) + E * THETA_N * t
     err = np.abs(h - exact)
     ridge = np.abs(xi) < 2.0
@@ -76,8 +108,9 @@ def test_ridge_stays_sharp_and_in_place(angle):
         assert abs(xi[band][np.argmax(h[band])]) < 2.0
 
 
+@pytest.mark.parametrize("hamiltonian", HAMILTONIANS)
 @pytest.mark.parametrize("angle", [0.0, 30.0])
-def test_valley_opens_into_a_flat(angle):
+def test_valley_opens_into_a_flat(angle, hamiltonian):
     """h₀ = θ|ξ|: the exact h is θ max(|ξ| − Et, 0) + Eθ_n t, a flat floor of width 2Et; the
     error converges at first order (fitted slope), where a Galerkin |∇h| would keep the kink."""
     errors, sizes = [], [4.0, 2.0, 1.0]
@@ -85,7 +118,7 @@ def test_valley_opens_into_a_flat(angle):
     for cell in sizes:
         X, cells = _rectangle(cell, angle)
         xi = _along(X, angle)
-        h = _evolve(X, cells, THETA * np.abs(xi), t)
+        h = _evolve(X, cells, THETA * np.abs(xi), t, hamiltonian)
         exact = THETA * np.maximum(np.abs(xi) - E * t, 0.0) + E * THETA_N * t
         errors.append(np.mean(np.abs(h - exact)) / np.mean(np.abs(exact)))
         floor = np.abs(xi) < 0.5 * E * t
@@ -94,3 +127,26 @@ def test_valley_opens_into_a_flat(angle):
     slope = np.polyfit(np.log(sizes), np.log(errors), 1)[0]
     assert errors[-1] < 0.01
     assert slope > 0.8
+
+
+def test_corrected_hamiltonian_is_second_order_on_a_cone():
+    """On the P1 interpolant of the cone θ(L − r), away from the peak: Hopf–Lax overestimates θ at
+    first order in Δ/r (its downhill triangles are steeper than the cone at their inner corner);
+    the curvature correction removes that term (fitted slopes over three cell sizes)."""
+    from fem import table
+
+    L, ring = 40.0, (10.0, 30.0)
+    sizes, errors = [3.0, 2.0, 1.33], {name: [] for name in HAMILTONIANS}
+    for cell in sizes:
+        X, cells = _vertices_and_triangles(table.TableSpec(shape="disc", size=(L,), cell_size=cell))
+        r = np.hypot(X[:, 0], X[:, 1])
+        h, H = THETA * (L - r), np.zeros(len(X))
+        on_ring = (r > ring[0]) & (r < ring[1])
+        for name in HAMILTONIANS:
+            _descent(name, X, cells)(h, H)
+            errors[name].append(np.mean(np.abs(H[on_ring] - THETA)) / THETA)
+    slopes = {name: np.polyfit(np.log(sizes), np.log(e), 1)[0] for name, e in errors.items()}
+    print(errors, slopes)
+    assert 0.7 < slopes["hopf-lax"] < 1.4
+    assert slopes["corrected"] > 1.7
+    assert errors["corrected"][-1] < 0.2 * errors["hopf-lax"][-1]

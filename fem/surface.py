@@ -28,6 +28,17 @@ explicit Euler steps of E Δt ≤ the smallest altitude it converges to the visc
 (Barles–Souganidis).  At a wall the sectors cover only the table: grains cannot descend
 through a wall.  Open-edge vertices keep h = 0.
 
+That Hamiltonian is first order, and on a curved heap its error is a bias: downhill of a vertex
+of a cone, the plane through three of its points is steeper than the cone (Ĥ − θ ≈ θΔ/(10 r)),
+and the exchange divides that by η.  The default (`scheme.hamiltonian = "corrected"`) applies
+the same sector formula to curvature-corrected neighbour values h_j − ½ d·D²h·d (d = x_j − x_i),
+which makes it exact for quadratic heaps (second order; tests/test_hamilton_jacobi.py measures
+1.8 on a cone against 0.97).  ½ d·D²h·d is the minmod of three estimates from the vertex-averaged
+gradients g: ½ d·(g_j − g_i), h_j − h_i − g_i·d and g_j·d − (h_j − h_i).  They agree on a smooth
+heap; across a kink (a ridge, a valley, a front) one of them is 0 or of the other sign, the
+correction drops and the scheme is the monotone one there, so ridges stay exact and valleys open.
+The corrected scheme is not monotone where it corrects; it is stepped under the same bound.
+
 The rolling layer: upwind DG-P0 assembled from UFL
 ---------------------------------------------------
 R is piecewise constant and s is the regularised direction of the P1 heap,

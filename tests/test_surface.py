@@ -80,9 +80,9 @@ def test_cone_converges_to_the_radial_reduction():
     output time on the finest mesh than on the coarsest; the excess mass of R (the systematic part
     of its error) falling at first order; the outflow rate at the end within 10% of the reference.
 
-    R itself is 3–11% off at cell 1.5 d on this 40 d disc and converges slowly: the vertex
-    Hamiltonian overestimates |∇h| at first order in Δ/r on the curved level sets, and the exchange is
-    E(|∇h| − θ_n) with θ_max/η = 6, so R gains too much (docs/2d.md, "What is not done yet")."""
+    R itself is 1.5–4.3% off at cell 1.5 d on this 40 d disc (DG-P0): the exchange E(|∇h| − θ_n)
+    amplifies any error of |∇h| by θ_max/η = 6, and the late, thin layer is smeared by the first-order
+    transport (docs/2d.md, "What is not done yet")."""
     sizes = [3.0, 2.0, 1.5]
     errs, ehs, excess = [], [], []
     for cell in sizes:
@@ -101,7 +101,7 @@ def test_cone_converges_to_the_radial_reduction():
     errs = np.array(errs)
     assert np.all(errs[-1] < errs[0]), errs
     assert np.polyfit(np.log(sizes), np.log(ehs), 1)[0] >= 0.8, ehs
-    assert np.polyfit(np.log(sizes), np.log(excess), 1)[0] >= 0.6, excess     # measured 0.71
+    assert np.polyfit(np.log(sizes), np.log(excess), 1)[0] >= 0.6, excess
     t = np.asarray(r.outflow_t)
     q = np.asarray(r.outflow_q)[:, 0]
     rate = np.gradient(q, t)
@@ -113,7 +113,7 @@ def test_poured_disc_reaches_the_open_table_equilibrium():
     """Grains poured at the centre of an empty open disc (interpolated exchange, 20 d, cell 2 d):
     the heap grows to h = θ_n (L − r) (within 2% outside the source and its first two cells) and
     the outflow over the rim equals the input to 1e-3; balance and sign throughout.  Q(R) = F/(2πr)
-    holds to 7.8% on this small table (the 5% target is measured on runs/pour_disc.toml, docs/2d.md)."""
+    holds to 6.1% on this small table (the 5% target is measured on runs/pour_disc.toml, docs/2d.md)."""
     r = heap_run(exact2d.poured_scene())
     _check_balance_and_sign(r)
     eq = exact2d.poured_equilibrium(r, source_radius=4.0)

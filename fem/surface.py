@@ -115,31 +115,31 @@ def p1_gradient(X, cells, h, c):
     return (d1 * y2 - d2 * y1) / det, (x1 * d2 - x2 * d1) / det
 
 
+@numba.njit(cache=True, inline="always")
+def sector_descent(ux, uy, wx, wy, dj, dl):
+    """The steepest descent from a vertex inside one triangle's sector, the triangle's other vertices
+    at (u, dj) and (w, dl) relative to it: the plane's |∇| when −∇ points into the sector, else the
+    larger of the two edge slopes."""
+    orient = ux * wy - uy * wx
+    gx, gy = (dj * wy - dl * uy) / orient, (ux * dl - wx * dj) / orient
+    val = max(-dj / math.sqrt(ux * ux + uy * uy), -dl / math.sqrt(wx * wx + wy * wy))
+    cu = -(ux * gy - uy * gx)                       # u × (−∇)
+    cw = -(gx * wy - gy * wx)                       # (−∇) × w
+    if cu * orient >= 0.0 and cw * orient >= 0.0:   # −∇ points into the sector
+        val = max(val, math.sqrt(gx * gx + gy * gy))
+    return val
+
+
 @numba.njit(cache=True)
 def steepest_descent(X, cells, h, out):
     """out[i] ← Ĥ_i, the 1-ring Hopf–Lax steepest descent of the P1 field h (see module doc)."""
     out[:] = 0.0
     for c in range(cells.shape[0]):
-        gx, gy = p1_gradient(X, cells, h, c)
         for k in range(3):
-            i = cells[c, k]
-            j = cells[c, (k + 1) % 3]
-            l = cells[c, (k + 2) % 3]
-            ux, uy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
-            wx, wy = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1]
-            lu = math.sqrt(ux * ux + uy * uy)
-            lw = math.sqrt(wx * wx + wy * wy)
-            val = max((h[i] - h[j]) / lu, (h[i] - h[l]) / lw)
-            dx, dy = -gx, -gy
-            cu = ux * dy - uy * dx           # u × d
-            cw = dx * wy - dy * wx           # d × w
-            orient = ux * wy - uy * wx
-            if cu * orient >= 0.0 and cw * orient >= 0.0:     # −∇h_T points into the sector
-                g = math.sqrt(gx * gx + gy * gy)
-                if g > val:
-                    val = g
-            if val > out[i]:
-                out[i] = val
+            i, j, l = cells[c, k], cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
+            val = sector_descent(X[j, 0] - X[i, 0], X[j, 1] - X[i, 1], X[l, 0] - X[i, 0], X[l, 1] - X[i, 1],
+                                 h[j] - h[i], h[l] - h[i])
+            out[i] = max(out[i], val)
 
 
 @numba.njit(cache=True, inline="always")
@@ -169,27 +169,12 @@ def corrected_descent(X, cells, h, g, out):
     out[:] = 0.0
     for c in range(cells.shape[0]):
         for k in range(3):
-            i = cells[c, k]
-            j = cells[c, (k + 1) % 3]
-            l = cells[c, (k + 2) % 3]
+            i, j, l = cells[c, k], cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
             ux, uy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
             wx, wy = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1]
             dj = h[j] - h[i] - curvature_correction(h, g, i, j, ux, uy)
             dl = h[l] - h[i] - curvature_correction(h, g, i, l, wx, wy)
-            orient = ux * wy - uy * wx
-            gx, gy = (dj * wy - dl * uy) / orient, (ux * dl - wx * dj) / orient
-            lu = math.sqrt(ux * ux + uy * uy)
-            lw = math.sqrt(wx * wx + wy * wy)
-            val = max(-dj / lu, -dl / lw)
-            dx, dy = -gx, -gy
-            cu = ux * dy - uy * dx
-            cw = dx * wy - dy * wx
-            if cu * orient >= 0.0 and cw * orient >= 0.0:
-                m = math.sqrt(gx * gx + gy * gy)
-                if m > val:
-                    val = m
-            if val > out[i]:
-                out[i] = val
+            out[i] = max(out[i], sector_descent(ux, uy, wx, wy, dj, dl))
 
 
 @numba.njit(cache=True)

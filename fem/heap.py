@@ -168,8 +168,6 @@ def _typed(sec, key, value, annotation):
 def _validate(sc: SurfaceScene) -> None:
     if not (0 < sc.scheme.cfl <= 1):
         raise SceneError(f"scheme.cfl must be in (0, 1] (1 is the monotone bound), got {sc.scheme.cfl}")
-    if sc.scheme.hamiltonian not in ("corrected", "hopf-lax"):
-        raise SceneError(f"scheme.hamiltonian is 'corrected' or 'hopf-lax', got {sc.scheme.hamiltonian!r}")
     if not (0 < sc.scheme.epsilon < 0.1):
         raise SceneError(f"scheme.epsilon must be in (0, 0.1), got {sc.scheme.epsilon}")
     if sc.output.records < 2:

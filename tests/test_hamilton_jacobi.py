@@ -146,7 +146,6 @@ def test_corrected_hamiltonian_is_second_order_on_a_cone():
             _descent(name, X, cells)(h, H)
             errors[name].append(np.mean(np.abs(H[on_ring] - THETA)) / THETA)
     slopes = {name: np.polyfit(np.log(sizes), np.log(e), 1)[0] for name, e in errors.items()}
-    print(errors, slopes)
     assert 0.7 < slopes["hopf-lax"] < 1.4
     assert slopes["corrected"] > 1.7
     assert errors["corrected"][-1] < 0.2 * errors["hopf-lax"][-1]

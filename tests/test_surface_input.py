@@ -96,6 +96,7 @@ def test_a_msh_table_of_triangles_runs(tmp_path):
     (('h0 = "theta_max * delta"', 'h0 = "z"'), "'z' is not allowed"),
     (('cell_size = 4.0', 'cell_size = 0.0'), "cell_size"),
     (('theta_n = 0.5', 'theta_n = -0.5'), "theta_n"),
+    (('[output]', '[scheme]\nhamiltonian = "weno"\n[output]'), "scheme.hamiltonian"),
 ])
 def test_bad_scene_one_line(tmp_path, change, fragment):
     old, new = change

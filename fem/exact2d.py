@@ -6,6 +6,9 @@
 * **The cone.**  h₀ = θ_max (L − r) on an open disc: the radial reduction (fem.radial), converged.
 * **The poured disc.**  A central source of total rate F on an open disc: at equilibrium
   h = θ_n (L − r), Q(R) = F/(2πr) and the outflow is F (Hadeler–Kuttler, Cannarsa–Cardaliaguet).
+* **Well-balanced.**  A run continued from its equilibrium stays there (`equilibrium_drift`).  The
+  exact equilibrium is not an equilibrium of the scheme (the P1 interpolant of a cone has polygonal
+  level sets): started there, a heap moves once by its discretisation error (`poured_exact_state`).
 """
 from __future__ import annotations
 
@@ -154,3 +157,42 @@ def poured_equilibrium(result, source_radius: float, bins: int = 8) -> dict:
     rate = (q[-1] - q[-n]) / (t[-1] - t[-n])
     return {"F": F, "rel_l1_Q": eQ, "rel_l1_h": eh, "outflow_rate": float(rate),
             "outflow_over_F_minus_1": float(rate / F - 1.0)}
+
+
+def equilibrium_drift(result, duration: float) -> dict:
+    """Continue a run from its last frame for `duration`: the rel. L1 change of h and of R (the
+    triangle means).  At the scheme's equilibrium both stay at round-off: it is well-balanced."""
+    surf = result.surface
+    _one_rank(surf)
+    h1, R1 = result.frames["h"][-1].copy(), result.frames["R"][-1].copy()
+    stepper = heap.SurfaceStepper(surf, h1, R1, result.scene.scheme.cfl)
+    stepper.advance(duration)
+    h, R, _ = stepper.state
+    return {"duration": duration, "steps": stepper.steps, "drift_h": rel_l1(surf.lumped, h, h1),
+            "drift_R": rel_l1(surf.areas_cell, surf.cell_means(R), surf.cell_means(R1))}
+
+
+def poured_exact_state(surf, sc: heap.SurfaceScene, source_radius: float):
+    """(h, R) of the exact equilibrium of `poured_scene`: h = θ_n (L − r) at the vertices, and on the
+    triangles (DG-P0) the R with Q(R) = F(r)/(2πr), F(r) the source poured within r."""
+    _one_rank(surf)
+    L, flux = sc.table.size[0], sc.surface_model().model.flux
+    rv = np.hypot(surf.X[:, 0], surf.X[:, 1])
+    h = sc.theta_n * (L - rv)
+    h[surf.fixed] = 0.0
+    c = surf.X[surf.cells_h].mean(axis=1)
+    rc = np.hypot(c[:, 0], c[:, 1])
+    rr = np.linspace(0.0, source_radius, 40001)
+    f = np.clip(source_radius - rr, 0.0, 1.0) * rr
+    F = 2 * np.pi * np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(rr))])
+    q = np.interp(rc, rr, F) / (2 * np.pi * rc)
+    lo, hi = np.zeros_like(q), np.full_like(q, 1.0)
+    while np.any(flux(hi) < q):                               # Q rises with R: bisect
+        hi = np.where(flux(hi) < q, 2 * hi, hi)
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        low = flux(mid) < q
+        lo, hi = np.where(low, mid, lo), np.where(low, hi, mid)
+    R = np.zeros(surf.nR)
+    R[surf.cells_R[:, 0]] = 0.5 * (lo + hi)
+    return h, R

@@ -3,8 +3,8 @@ against its radial reduction, the poured disc's equilibrium, and the two deliver
 
     .venv/bin/python runs/surface_figures.py [--out results/surface_figures] [--quick]
 
-Writes figures.json, strip.csv, cone.csv, rain.csv and surface_figures.png (about 8 minutes on 2 cores;
---quick: the small cases only, about 2 minutes).
+Writes figures.json, strip.csv, cone.csv, rain.csv and surface_figures.png (about 12 minutes on 2 cores;
+--quick: the small cases only, about 4 minutes).
 """
 from __future__ import annotations
 
@@ -50,19 +50,24 @@ def main() -> None:
                                                 np.log([r["rel_l1_R_t1"] for r in ladder]), 1)[0])
 
     cone_rows = []
-    for cell in (3.0, 2.12, 1.5):
-        t0 = time.perf_counter()
-        r, ref, errs, eh = exact2d.cone_errors(exact2d.cone_scene(cell))
-        cone_rows.append({"cell": cell, "triangles": r.summary["triangles"], "steps": r.summary["steps"],
-                          "wall_s": time.perf_counter() - t0, **{f"rel_l1_R_{k}": e for k, e in enumerate(errs)},
-                          "rel_l1_h_last": eh, "mass_balance": r.summary["mass_balance_rel"]})
-        log.info("cone %s", cone_rows[-1])
+    cone_ladders = {0: (3.0, 2.12, 1.5), 1: (2.12, 1.5) if args.quick else (2.12, 1.5, 1.06)}
+    for degree, cells in cone_ladders.items():
+        for cell in cells:
+            t0 = time.perf_counter()
+            r, ref, errs, eh = exact2d.cone_errors(exact2d.cone_scene(cell, degree))
+            cone_rows.append({"cell": cell, "degree": degree, "triangles": r.summary["triangles"],
+                              "steps": r.summary["steps"], "wall_s": time.perf_counter() - t0,
+                              **{f"rel_l1_R_{k}": e for k, e in enumerate(errs)},
+                              "rel_l1_h_last": eh, "mass_balance": r.summary["mass_balance_rel"]})
+            log.info("cone %s", cone_rows[-1])
+            cone_last = (r, ref, cell)                    # the pictured cone: DG-P1, the finest cell
     io.write_table(out, "cone", cone_rows)
     figures["cone_times"] = [float(t) for t in r.times]
-    figures["cone_rates"] = [float(np.polyfit(np.log([c["cell"] for c in cone_rows]),
-                                              np.log([c[f"rel_l1_R_{k}"] for c in cone_rows]), 1)[0])
-                             for k in range(len(r.times))]
-    cone_last = (r, ref)
+    for degree in cone_ladders:
+        rows = [c for c in cone_rows if c["degree"] == degree]
+        figures[f"cone_rates_dg{degree}"] = [float(np.polyfit(np.log([c["cell"] for c in rows]),
+                                                              np.log([c[f"rel_l1_R_{k}"] for c in rows]), 1)[0])
+                                             for k in range(len(r.times))]
 
     rain_rows = []
     for cell in ((2.0,) if args.quick else (2.0, 1.41, 1.0)):
@@ -73,8 +78,14 @@ def main() -> None:
                           "mass_balance": res.summary["mass_balance_rel"]})
         log.info("rain %s", rain_rows[-1])
     io.write_table(out, "rain", rain_rows)
+    figures["rain_well_balanced"] = exact2d.equilibrium_drift(
+        heap.run(exact2d.rain_scene()), duration=20.0)                 # L/(Γd), L = 20 d
     res = heap.run(exact2d.poured_scene())
     figures["poured_small"] = exact2d.poured_equilibrium(res, source_radius=4.0)
+    figures["poured_well_balanced"] = exact2d.equilibrium_drift(res, duration=20.0)
+    figures["poured_exact_start"] = _exact_start(res)
+    log.info("well-balanced: rain %s, poured %s, from the exact state %s", figures["rain_well_balanced"],
+             figures["poured_well_balanced"], figures["poured_exact_start"])
 
     if not args.quick:
         for name in ("cone", "pour_disc"):
@@ -87,10 +98,25 @@ def main() -> None:
                                         "min_R": s["min_R"], "outflow": s["outflow"], "t_final": s["t_final"]}
             if name == "pour_disc":
                 figures["pour_equilibrium"] = exact2d.poured_equilibrium(res, source_radius=6.0)
+                figures["pour_well_balanced"] = exact2d.equilibrium_drift(res, duration=50.0)
             log.info("%s %s", name, figures[f"scene_{name}"])
     io.write_json(out / "figures.json", figures)
     _plot(out, strip_rows, cone_rows, cone_last)
     log.info("wrote %s", out)
+
+
+def _exact_start(res) -> dict:
+    """The poured disc started at the exact equilibrium, run for L/(Γd): its distance to the scheme's
+    equilibrium (where `res` ended) at the start and at the end."""
+    sc, surf = res.scene, res.surface
+    h0, R0 = exact2d.poured_exact_state(surf, sc, source_radius=4.0)
+    st = heap.SurfaceStepper(surf, h0, R0, sc.scheme.cfl)
+    st.advance(sc.table.size[0])
+    h, R, _ = st.state
+    h_eq, R_eq = res.frames["h"][-1], surf.cell_means(res.frames["R"][-1])
+    d_h = [exact2d.rel_l1(surf.lumped, x, h_eq) for x in (h0, h)]
+    d_R = [exact2d.rel_l1(surf.areas_cell, surf.cell_means(x), R_eq) for x in (R0, R)]
+    return {"h_start": d_h[0], "h_end": d_h[1], "R_start": d_R[0], "R_end": d_R[1]}
 
 
 def _plot(out: Path, strip_rows, cone_rows, cone_last) -> None:
@@ -98,15 +124,18 @@ def _plot(out: Path, strip_rows, cone_rows, cone_last) -> None:
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.8), layout="constrained")
     ladder = [r for r in strip_rows if r["angle"] == 30.0 and r["degree"] == 0]
     ax[0].loglog([r["cell"] for r in ladder], [r["rel_l1_R_t1"] for r in ladder], "o-", label="strip 30°, R at t1")
-    ax[0].loglog([c["cell"] for c in cone_rows], [c["rel_l1_R_1"] for c in cone_rows], "s-", label="cone, R at t1")
-    ax[0].loglog([c["cell"] for c in cone_rows], [c["rel_l1_R_3"] for c in cone_rows], "^-",
-                 label="cone, R at t2 + (t_end − t2)/4")
+    for degree, mark in ((0, "s"), (1, "^")):
+        rows = [c for c in cone_rows if c["degree"] == degree]
+        ax[0].loglog([c["cell"] for c in rows], [c["rel_l1_R_1"] for c in rows], mark + "-",
+                     label=f"cone DG-P{degree}, R at t1")
+        ax[0].loglog([c["cell"] for c in rows], [c["rel_l1_R_3"] for c in rows], mark + "--",
+                     label=f"cone DG-P{degree}, R at t2 + (t_end − t2)/4")
     ax[0].axhline(0.02, color="grey", ls=":", label="2%")
     ax[0].set_xlabel("cell size [d]")
     ax[0].set_ylabel("rel. L1 error")
     ax[0].legend()
-    ax[0].set_title("convergence (DG-P0 R, P1 h)")
-    r, ref = cone_last
+    ax[0].set_title("convergence (P1 h; the strip with DG-P0 R)")
+    r, ref, cell = cone_last
     surf = r.surface
     c = surf.X[surf.cells_h].mean(axis=1)
     rc = np.hypot(c[:, 0], c[:, 1])
@@ -116,7 +145,7 @@ def _plot(out: Path, strip_rows, cone_rows, cone_last) -> None:
                    label=f"t = {t:.3g}")
     ax[1].set_xlabel("r [d]")
     ax[1].set_ylabel("R [d]")
-    ax[1].set_title("cone (cell 1.5 d): triangles (dots), radial reduction (lines)")
+    ax[1].set_title(f"cone (DG-P1, cell {cell:g} d): triangles (dots), radial reduction (lines)")
     ax[1].legend(fontsize=8)
     t = np.asarray(r.outflow_t)
     q = np.asarray(r.outflow_q)[:, 0]

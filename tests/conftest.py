@@ -24,22 +24,19 @@ def cli_env() -> dict:
     return env
 
 
-def run_cli(*args, ranks: int | None = None, timeout: float = 900,
-            process: bool = False) -> subprocess.CompletedProcess:
+def run_cli(*args, ranks: int | None = None, timeout: float = 900) -> subprocess.CompletedProcess:
     """`fem ARGS` as a user runs it, capturing its output.
 
     Serial calls run in this process (tests/in_process.py): a new interpreter costs 1.5-2 s of
     MPI_Init and DOLFINx import, and the suite makes about 150 of them.  `ranks` runs
-    `mpirun -n ranks python -m fem ARGS`; `process=True` a serial subprocess, where the process
-    itself is under test (its exit, its environment).
+    `mpirun -n ranks python -m fem ARGS`.  Tests of the process itself (its exit under a signal,
+    kill -9, its environment) start their own subprocesses.
     """
-    if not ranks and not process:
+    if not ranks:
         from in_process import run_fem
 
         return run_fem(*args, cwd=REPO)
-    cmd = [sys.executable, "-m", "fem", *map(str, args)]
-    if ranks:
-        cmd = ["mpirun", "-n", str(ranks), "--oversubscribe", *cmd]
+    cmd = ["mpirun", "-n", str(ranks), "--oversubscribe", sys.executable, "-m", "fem", *map(str, args)]
     return subprocess.run(cmd, cwd=REPO, env=cli_env(), capture_output=True, text=True, timeout=timeout)
 
 

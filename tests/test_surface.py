@@ -109,22 +109,33 @@ def test_cone_converges_to_the_radial_reduction():
     assert abs(rate[-5:].mean() - ref_rate) <= 0.1 * ref_rate
 
 
-def test_poured_disc_reaches_the_open_table_equilibrium():
+@pytest.fixture(scope="module")
+def poured():
+    return heap_run(exact2d.poured_scene())
+
+
+@pytest.fixture(scope="module")
+def rain():
+    return heap_run(exact2d.rain_scene())
+
+
+def test_poured_disc_reaches_the_open_table_equilibrium(poured):
     """Grains poured at the centre of an empty open disc (interpolated exchange, 20 d, cell 2 d):
     the heap grows to h = θ_n (L − r) (within 2% outside the source and its first two cells) and
     the outflow over the rim equals the input to 1e-3; balance and sign throughout.  Q(R) = F/(2πr)
-    holds to 6.1% on this small table (the 5% target is measured on runs/pour_disc.toml, docs/2d.md)."""
-    r = heap_run(exact2d.poured_scene())
+    holds to 6.1% on this small table (7% asserted; the 5% target is measured on
+    runs/pour_disc.toml, docs/2d.md)."""
+    r = poured
     _check_balance_and_sign(r)
     eq = exact2d.poured_equilibrium(r, source_radius=4.0)
     assert eq["rel_l1_h"] <= 0.02, eq
     assert abs(eq["outflow_over_F_minus_1"]) <= 1e-3, eq
-    assert eq["rel_l1_Q"] <= 0.10, eq
+    assert eq["rel_l1_Q"] <= 0.07, eq
     # the frame before is not yet at equilibrium: the test sees the approach, not a frozen state
     assert r.frames["h"][0].max() < r.frames["h"][1].max()
 
 
-def test_square_under_rain_keeps_its_diagonal_ridges():
+def test_square_under_rain_keeps_its_diagonal_ridges(rain):
     """The open square [−20, 20]² under rain f₀ = 0.2 from an empty table (interpolated exchange,
     cell 2 d): the heap becomes the pyramid h = θ_n δ (measured 3.8e-4 rel. L1; exact on the faces),
     and at the vertices within half a cell of the diagonals the error stays below a fifth of a
@@ -132,7 +143,7 @@ def test_square_under_rain_keeps_its_diagonal_ridges():
     equals the input to 1e-3 (measured 1.3e-7).  Q(R)
     = f₀ (max − min of |x|, |y|) away from the ridges holds to 6.2% here (7% asserted; the 5%
     target is measured at cell 1 d by runs/surface_figures.py, docs/2d.md)."""
-    r = heap_run(exact2d.rain_scene())
+    r = rain
     _check_balance_and_sign(r)
     eq = exact2d.rain_equilibrium(r)
     assert eq["ridge_vertices"] > 20
@@ -140,6 +151,39 @@ def test_square_under_rain_keeps_its_diagonal_ridges():
     assert eq["rel_l1_h"] <= 0.02, eq
     assert abs(eq["outflow_over_input_minus_1"]) <= 1e-3, eq
     assert eq["rel_l1_Q"] <= 0.07, eq
+
+
+@pytest.mark.parametrize("case", ["poured", "rain"])
+def test_equilibria_are_well_balanced(case, request):
+    """Continued from its equilibrium for t = L/(Γd) (L = 20 d), each open table stays there: h and R
+    change by ≤ 1e-6 relative (measured 4e-9 and 7e-8 poured, 5e-9 and 3e-8 under rain).  No drift,
+    no oscillation, and no erosion grows out of the R = 0 parts."""
+    r = request.getfixturevalue(case)
+    drift = exact2d.equilibrium_drift(r, duration=20.0)
+    assert drift["steps"] > 100, drift
+    assert drift["drift_h"] <= 1e-6 and drift["drift_R"] <= 1e-6, drift
+
+
+def test_exact_equilibrium_moves_once_by_the_discretisation_error(poured):
+    """Started at the exact h = θ_n (L − r), Q(R) = F(r)/(2πr), the poured disc moves to the scheme's
+    own equilibrium (the P1 interpolant of a cone is not one), where the run from an empty table
+    ended: after t = L/(Γd) the distance to it has fallen by more than 5 for h and R (measured
+    11 and 16).  That distance, the discretisation error of the equilibrium, is within 2% for h
+    (measured 0.26%)."""
+    sc, surf = poured.scene, poured.surface
+    h0, R0 = exact2d.poured_exact_state(surf, sc, source_radius=4.0)
+    from fem import heap
+
+    st = heap.SurfaceStepper(surf, h0, R0, sc.scheme.cfl)
+    st.advance(20.0)
+    h, R, _ = st.state
+    h_eq, R_eq = poured.frames["h"][-1], surf.cell_means(poured.frames["R"][-1])
+    start_h = exact2d.rel_l1(surf.lumped, h0, h_eq)
+    start_R = exact2d.rel_l1(surf.areas_cell, surf.cell_means(R0), R_eq)
+    end_h = exact2d.rel_l1(surf.lumped, h, h_eq)
+    end_R = exact2d.rel_l1(surf.areas_cell, surf.cell_means(R), R_eq)
+    assert end_h <= 0.2 * start_h and end_R <= 0.2 * start_R, (start_h, end_h, start_R, end_R)
+    assert 1e-5 < start_h <= 0.02, start_h
 
 
 def heap_run(sc):

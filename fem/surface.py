@@ -50,7 +50,8 @@ each side sends out what its own direction carries out,
 
 so nothing crosses a ridge (both sides flow away from it) and a valley collects from both
 sides.  F rises with R⁺ and falls with R⁻: with SSP Runge–Kutta under the CFL bound the
-layer stays ≥ 0.  Open edges let Q(R) max(s·n, 0) out; walls let nothing through.
+layer stays ≥ 0.  Open edges let Q(R) max(s·n, 0) out; walls let nothing through.  This is
+fem.forms.dg_transport, the open cell's form with s = −e_x on the interval.
 
 The exchange and the balance
 ----------------------------
@@ -389,22 +390,18 @@ class Surface:
         return -g / ufl.sqrt(ufl.dot(g, g) + eps * eps)
 
     def _forms(self, wR):
+        from .forms import dg_transport
+
         m = self.smodel.model
         R, n = self.R, ufl.FacetNormal(self.mesh)
         positive = float(m.exchange_rate(0.0)) == 0.0
         Rp = ufl.max_value(R, 0.0) if positive else R
         Q = m.flux
         s = self.direction()
-        sn_p = ufl.dot(s("+"), n("+"))
-        sn_m = ufl.dot(s("-"), n("+"))
-        F = Q(Rp("+")) * ufl.max_value(sn_p, 0.0) + Q(Rp("-")) * ufl.min_value(sn_m, 0.0)
         ds = compat.ds_measure(self.mesh, self.facet_tags)
-        rhs = (Q(Rp) * ufl.dot(s, ufl.grad(wR)) * ufl.dx - F * (wR("+") - wR("-")) * ufl.dS
-               + (self.exch + self.f) * wR * ufl.dx)
-        for t in self.sides.open_tags:
-            rhs = rhs - Q(Rp) * ufl.max_value(ufl.dot(s, n), 0.0) * wR * ds(t)
-        self.rhs_R = compat.compile_form(rhs)
-        self.outflow_forms = {t: compat.compile_form(Q(Rp) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
+        transport = dg_transport(R, wR, Q, s, n, [ds(t) for t in self.sides.open_tags], positive_trace=positive)
+        self.rhs_R = compat.compile_form(-transport + (self.exch + self.f) * wR * ufl.dx)
+        self.outflow_forms = {t: compat.compile_form(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
                               for t in self.sides.open_tags}
         self.slope_expr = ufl.sqrt(ufl.dot(ufl.grad(self.h), ufl.grad(self.h)))
         self.flux_expr = Q(Rp) * s

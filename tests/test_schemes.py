@@ -29,8 +29,36 @@ def test_advective_upwind_equals_conservative_upwind_for_constant_speed(degree):
     u_up = ufl.conditional(ufl.gt(n("+")[0], 0.0), u("+"), u("-"))
     conservative = (-a * u * w.dx(0) * dx + a * u_up * n("+")[0] * (w("+") - w("-")) * dS
                     + ufl.conditional(ufl.gt(n[0], 0.0), a * u, 0.0) * n[0] * w * ds)
-    advective = forms.dg_advection_upwind(u, w, a, 0.0, n)
+    advective = forms.dg_advection_upwind(u, w, -a * forms.downhill(mesh), 0.0, n)   # uphill at a
     assert np.allclose(_assembled(advective), _assembled(conservative), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("degree", [0, 1])
+def test_transport_with_a_continuous_direction_is_godunov_on_triangles(degree):
+    """dg_transport, whose facet flux lets each side send out what its own direction carries out,
+    is the Godunov form Q(R_up) s·n⁺ when s is continuous: here a constant direction at 20° on an
+    unstructured rotated rectangle, with a wall that lets nothing through."""
+    from fem import heap
+
+    sc = heap.from_dict({"model": {"theta_n": 0.5},
+                         "table": {"shape": "rectangle", "size": [4.0, 3.0], "cell_size": 0.6, "angle": 20.0,
+                                   "walls": ["left"]}})
+    mesh, tags, sides, _ = heap.build_table(sc.table, MPI.COMM_WORLD)
+    V = compat.space_on(mesh, "DG", degree)
+    R, w = compat.function(V), ufl.TestFunction(V)
+    R.interpolate(lambda x: 1.5 + np.sin(x[0]) * np.cos(2 * x[1]))
+    a = np.radians(20.0)
+    s = ufl.as_vector((np.cos(a), np.sin(a)))
+    n = ufl.FacetNormal(mesh)
+    Q = lambda r: 0.5 * r * r + r                                        # noqa: E731
+    ds = compat.ds_measure(mesh, tags)
+    R_up = ufl.conditional(ufl.gt(ufl.dot(s, n("+")), 0.0), R("+"), R("-"))
+    godunov = (-Q(R) * ufl.dot(s, ufl.grad(w)) * ufl.dx + Q(R_up) * ufl.dot(s, n("+")) * (w("+") - w("-")) * ufl.dS
+               + sum(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * w * ds(t) for t in sides.open_tags))
+    ours = forms.dg_transport(R, w, Q, s, n, [ds(t) for t in sides.open_tags])
+    b = _assembled(godunov)
+    assert np.abs(b).max() > 1.0
+    assert np.allclose(_assembled(ours), b, rtol=0, atol=1e-12)
 
 
 def test_exchange_is_exactly_what_the_static_phase_loses():

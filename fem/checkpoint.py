@@ -106,10 +106,7 @@ def save(path: Path, scene, stepper, layouts, result, t: float, complete_frames:
 
 
 def _write(path, scene, stepper, fields, outflow, extra, result, t, complete_frames, mesh_hash) -> None:
-    import h5py
-
-    tmp = Path(path).with_suffix(".h5.tmp")
-    with h5py.File(tmp, "w") as h5:
+    def fill(h5):
         h5.attrs.update(t=t, step=stepper.steps, dt_cfl=stepper.dt_cfl, outflow=outflow,
                         scene=scene_key(scene, mesh_hash), frames=complete_frames, **extra)
         for n, v in fields.items():
@@ -127,6 +124,17 @@ def _write(path, scene, stepper, fields, outflow, extra, result, t, complete_fra
             for k, v in rows.items():
                 h5[f"spacetime/{k}"] = v
             h5["spacetime"].attrs.update(result.spacetime.checkpoint_attrs())
+    atomic_write(path, fill)
+
+
+def atomic_write(path, fill) -> None:
+    """Write an HDF5 file through fill(h5), add its checksum, and move it into place atomically:
+    a temporary name, fsync, rename, fsync of the folder (rank 0)."""
+    import h5py
+
+    tmp = Path(path).with_suffix(".h5.tmp")
+    with h5py.File(tmp, "w") as h5:
+        fill(h5)
         h5.flush()
         h5.attrs["checksum"] = checksum(h5)
     with open(tmp, "rb+") as fh:                 # on disk before it takes the checkpoint's name
@@ -183,6 +191,9 @@ class Checkpoint:
                 if checksum(h5) != stored:
                     raise SceneError(f"checkpoint {str(path)!r} is corrupt: its checksum does not match its "
                                      "contents (a torn or damaged file); restart from another checkpoint or from t = 0")
+                if h5.attrs.get("kind") == "surface":
+                    raise SceneError(f"checkpoint {str(path)!r} was written by a 2-D run; restart it with its "
+                                     "2-D scene")
                 self.attrs = dict(h5.attrs)
                 self.state = {n: np.asarray(h5[f"state/{n}"]) for n in h5["state"]}
                 self.record = {k: list(np.asarray(h5[f"record/{k}"])) for k in RECORD_LISTS}

@@ -166,19 +166,14 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args) -> int:
     from mpi4py import MPI
 
-    from . import scene as scene_mod
+    from . import heap, scene as scene_mod
     from .run import run
-
-    from . import heap
-    from .errors import SceneError
 
     data = scene_mod.read_toml(args.scene)
     if heap.is_surface(data):
-        if args.restart:
-            raise SceneError("--restart: 2-D runs have no checkpoints yet; rerun from t = 0")
         sc = heap.load(args.scene, args.set)
         out = Path(args.out) if args.out else DEFAULT_OUT / sc.name
-        result = heap.run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet)
+        result = heap.run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet, restart=args.restart)
         if MPI.COMM_WORLD.rank == 0:
             print(format_surface_table(result.summary))
             print(f"outputs in {result.out_dir}")

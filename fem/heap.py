@@ -42,7 +42,7 @@ import numpy as np
 from mpi4py import MPI
 
 from . import scene as scene_mod
-from .errors import SceneError, SolverError
+from .errors import RunInterrupted, SceneError, SolverError
 
 log = logging.getLogger(__name__)
 
@@ -245,10 +245,11 @@ class SurfaceStepper:
     """PETSc TS (SSP Runge–Kutta, rks3 with 4 stages) over the state (h, R, cumulative outflow of each
     open side): the owned vertices and triangles of each rank, the outflow on rank 0."""
 
-    def __init__(self, surf, h0, R0, cfl: float, progress=None):
+    def __init__(self, surf, h0, R0, cfl: float, progress=None, stop_flag=None):
         from petsc4py import PETSc
 
         self.surf, self.cfl, self.progress = surf, cfl, progress
+        self.stop_flag = stop_flag                   # .signum is set by a signal handler (fem.run)
         self.comm = surf.comm
         self.nh, self.nR = surf.nh, surf.nR
         self.nq = len(surf.sides.open_tags) if self.comm.rank == 0 else 0
@@ -287,6 +288,15 @@ class SurfaceStepper:
         nh, nR = self.nh, self.nR
         return x[:nh], x[nh:nh + nR], x[nh + nR:]
 
+    def resume(self, h, R, outflow, t: float, steps: int, min_R: float) -> None:
+        """Continue from a checkpoint: the state (owned entries; the outflow on rank 0), time and step count."""
+        x = self.X.getArray()
+        x[: self.nh], x[self.nh: self.nh + self.nR] = h[: self.nh], R[: self.nR]
+        if self.nq:
+            x[self.nh + self.nR:] = outflow
+        self.t, self.steps, self.min_R = float(t), int(steps), float(min_R)
+        self.ts.setTime(self.t)
+
     def outflow(self) -> np.ndarray:
         """The cumulative outflow of every open side, on every rank."""
         return np.asarray(self.comm.bcast(np.array(self.state[2]), root=0))
@@ -314,6 +324,12 @@ class SurfaceStepper:
                 each_step(self)
             if self.progress is not None:
                 self.progress(self.t)
+            if self.stop_flag is not None:            # every rank stops after the same step
+                signum = self.comm.allreduce(int(self.stop_flag.signum or 0), op=MPI.MAX)
+                if signum:
+                    from .stepper import Interrupted
+
+                    raise Interrupted(signum, self.t)
 
 
 @dataclass
@@ -334,15 +350,29 @@ def _check_everywhere(comm, bad_local: bool, message: str) -> None:
         raise SceneError(message)
 
 
-def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = False, comm=None) -> SurfaceResult:
-    """Run a 2-D scene; with `out`, write fields.xdmf, table.xdmf, outflow.csv and summary.json there."""
-    from . import compat, io, table as T
-    from .run import Progress
-    from .surface import Surface
+def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = False, comm=None,
+        restart=None) -> SurfaceResult:
+    """Run a 2-D scene; with `out`, write fields.xdmf, table.xdmf, outflow.csv, summary.json and a
+    checkpoint there.  With `restart`, continue from that folder's checkpoint.  SIGINT and SIGTERM stop
+    the run after a complete step, with a checkpoint and the partial outputs (RunInterrupted)."""
+    from .run import StopFlag, stop_on_signals
 
     comm = comm or MPI.COMM_WORLD
+    flag = StopFlag()
+    with stop_on_signals(flag):
+        return _run(sc, out, overwrite, progress, comm, restart, flag)
+
+
+def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
+    from . import compat, io, table as T
+    from . import surface_checkpoint as ckpt_mod
+    from .run import Progress
+    from .stepper import Interrupted
+    from .surface import Surface
+
     wall0 = time.perf_counter()
-    folder = io.OutputFolder(Path(out), comm, overwrite) if out is not None else None
+    ckpt = ckpt_mod.SurfaceCheckpoint(Path(restart), comm) if restart is not None else None
+    folder = io.OutputFolder(Path(out), comm, overwrite, restart) if out is not None else None
     try:
         mesh, tags, sides, delta_of = build_table(sc.table, comm)
         names = sc.names()
@@ -381,29 +411,50 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
             raise SceneError(f"output.times must be ≥ 0 and strictly increasing, got {times}")
         quality = T.quality(mesh)
         vertices = comm.allreduce(surf.nh)
-        log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f) on %d rank(s), to t = %g", sc.name,
-                 quality["triangles"], vertices, quality["radius_ratio_min"], comm.size, times[-1])
+        log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f) on %d rank(s), to t = %g%s", sc.name,
+                 quality["triangles"], vertices, quality["radius_ratio_min"], comm.size, times[-1],
+                 f", restarting at t = {ckpt.t:.6g}" if ckpt else "")
         bar = Progress(times[-1], comm, progress)
-        stepper = SurfaceStepper(surf, h0, R0, sc.scheme.cfl, progress=bar)
+        stepper = SurfaceStepper(surf, h0, R0, sc.scheme.cfl, progress=bar, stop_flag=flag)
         result = SurfaceResult(sc, times, frames={"h": [], "R": []}, surface=surf)
         mass0 = surf.mass(h0, R0)
+        table = CanonicalTable(surf) if (folder is not None or ckpt is not None) else None
 
         def each_step(st):
             result.outflow_t.append(st.t)
             result.outflow_q.append(np.array(st.state[2]))
         writer = None
         if folder is not None and sc.output.fields:
-            writer = SurfaceXDMF(folder.path / "fields.xdmf", surf)
-        result.outflow_t.append(0.0)
-        result.outflow_q.append(np.zeros(stepper.nq))
-        for t_out in times:
-            stepper.advance(t_out, each_step)
-            h, R, _ = stepper.state
-            result.frames["h"].append(h.copy())
-            result.frames["R"].append(R.copy())
+            writer = SurfaceXDMF(folder.path / "fields.xdmf", surf, table)
+        done = 0
+        if ckpt is not None:
+            ckpt.check_scene(sc, table, times)
+            done = ckpt.restore(stepper, table, result)
+            mass0 = ckpt.mass0
             if writer is not None:
-                writer.write(stepper.t, h, R)
+                for k in range(done):
+                    writer.write(times[k], result.frames["h"][k], result.frames["R"][k])
+        else:
+            result.outflow_t.append(0.0)
+            result.outflow_q.append(np.zeros(stepper.nq))
+        stop = None
+        try:
+            for t_out in times[done:]:
+                stepper.advance(t_out, each_step)
+                h, R, _ = stepper.state
+                result.frames["h"].append(h.copy())
+                result.frames["R"].append(R.copy())
+                if writer is not None:
+                    writer.write(stepper.t, h, R)
+                done += 1
+                if folder is not None:
+                    ckpt_mod.save(folder.path / "checkpoint.h5", sc, stepper, table, result, stepper.t, done, mass0)
+        except Interrupted as exc:
+            stop = exc
+            if folder is not None:
+                ckpt_mod.save(folder.path / "checkpoint.h5", sc, stepper, table, result, exc.t, done, mass0)
         bar.done()
+        result.times = times[:done]
         h, R, _ = stepper.state
         q = stepper.outflow()
         poured_total = _poured(surf, result) if surf.source is not None else 0.0
@@ -418,15 +469,23 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
             "mass_initial": mass0, "mass_final": mass, "poured": poured_total,
             "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
             "mass_balance_rel": balance, "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
-            "mesh_quality": quality, "events": events, "times": times, "complete": True,
+            "mesh_quality": quality, "events": events, "times": times[:done], "complete": stop is None,
+            "restarted_from": str(restart) if restart is not None else None,
         }
         if folder is not None:
             if writer is not None:
                 writer.close()
             compat.write_xdmf_mesh_tags(str(folder.path / "table.xdmf"), mesh, tags)   # collective
             io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, surf)
-            result.out_dir = folder.commit()
+            target = folder.target
+            if stop is not None and folder.target_exists():
+                target = folder.target.with_name(folder.target.name + ".interrupted")
+            result.out_dir = folder.commit(target)
+            if restart is not None and stop is None:
+                folder.drop_stale(Path(restart))     # its progress is now in --out
             folder = None
+        if stop is not None:
+            raise RunInterrupted(stop.signum, stop.t, result)
         return result
     finally:
         if folder is not None:
@@ -478,6 +537,8 @@ class CanonicalTable:
         self.comm, self.surf = comm, surf
         if comm.rank != 0:
             return
+        self.vertex_counts = [len(p_[0]) for p_ in parts]
+        self.cell_counts = [len(p_[2]) for p_ in parts]
         X = np.concatenate([p[0] for p in parts])
         G = np.concatenate([p[1] for p in parts])
         cells = np.concatenate([p[2] for p in parts])
@@ -487,6 +548,7 @@ class CanonicalTable:
         position = np.empty(int(G.max()) + 1, dtype=np.int64)
         position[G] = np.arange(len(G))
         tri = rank_of[position[cells]]                            # canonical vertex numbers
+        local = tri.copy()                                        # ... in each rank's vertex order
         Xc = X[self.vertex_order]
         p0, p1, p2 = Xc[tri[:, 0]], Xc[tri[:, 1]], Xc[tri[:, 2]]
         cw = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p2[:, 0] - p0[:, 0]) * (p1[:, 1] - p0[:, 1]) < 0
@@ -496,6 +558,8 @@ class CanonicalTable:
         self.cell_order = np.lexsort((tri[:, 2], tri[:, 1], tri[:, 0]))
         self.geometry = Xc
         self.topology = tri[self.cell_order]
+        # the canonical k-th vertex of each gathered triangle is its row_perm[k]-th local one
+        self.row_perm = (local[:, None, :] == tri[:, :, None]).argmax(axis=2)
 
     def vertices(self, values: np.ndarray):
         """Owned vertex values → all of them on rank 0, canonical order (None elsewhere)."""
@@ -507,6 +571,40 @@ class CanonicalTable:
         parts = self.comm.gather(np.asarray(values)[: self.surf.ncells], root=0)
         return np.concatenate(parts)[self.cell_order] if self.comm.rank == 0 else None
 
+    def cell_rows(self, rows: np.ndarray):
+        """Per-vertex values of the owned triangles, (ncells, 1) or (ncells, 3) in each triangle's local
+        vertex order → canonical triangles, each row in its canonical vertex order (rank 0)."""
+        parts = self.comm.gather(np.asarray(rows)[: self.surf.ncells], root=0)
+        if self.comm.rank != 0:
+            return None
+        g = np.concatenate(parts)
+        if g.shape[1] == 3:
+            g = np.take_along_axis(g, self.row_perm, axis=1)
+        return g[self.cell_order]
+
+    def scatter_vertices(self, canonical):
+        """The inverse of `vertices`: canonical values on rank 0 → each rank's owned vertices."""
+        parts = None
+        if self.comm.rank == 0:
+            g = np.empty_like(np.asarray(canonical, dtype=float))
+            g[self.vertex_order] = canonical
+            parts = np.split(g, np.cumsum(self.vertex_counts)[:-1])
+        return self.comm.scatter(parts, root=0)
+
+    def scatter_cell_rows(self, canonical):
+        """The inverse of `cell_rows`: canonical rows on rank 0 → each rank's owned triangles' rows."""
+        parts = None
+        if self.comm.rank == 0:
+            c = np.asarray(canonical, dtype=float)
+            g = np.empty_like(c)
+            g[self.cell_order] = c
+            if g.shape[1] == 3:
+                local = np.empty_like(g)
+                np.put_along_axis(local, self.row_perm, g, axis=1)
+                g = local
+            parts = np.split(g, np.cumsum(self.cell_counts)[:-1])
+        return self.comm.scatter(parts, root=0)
+
 
 class SurfaceXDMF:
     """fields.xdmf + fields.h5 for ParaView: h on the vertices, R, |∇h| and Q(R)s on the triangles.
@@ -515,12 +613,12 @@ class SurfaceXDMF:
     layer is written as its triangle means (the conserved quantity).  Rank 0 writes, in the order
     of CanonicalTable."""
 
-    def __init__(self, path: Path, surf):
+    def __init__(self, path: Path, surf, table: CanonicalTable | None = None):
         from .errors import on_rank0
 
         self.path, self.surf = Path(path), surf
         self.h5name = self.path.with_suffix(".h5").name
-        self.table = CanonicalTable(surf)
+        self.table = table or CanonicalTable(surf)
         self.h5 = None
         self.frames: list[tuple[float, int]] = []
         # rank 0 writes; an OSError there (a full disk) is one SceneError on every rank

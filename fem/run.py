@@ -91,7 +91,7 @@ class StopFlag:
 
 
 @contextlib.contextmanager
-def _stop_on_signals(flag: StopFlag):
+def stop_on_signals(flag: StopFlag):
     """For the whole run, SIGINT and SIGTERM only set the flag (main thread only): the stepper
     stops after the current step, and a signal after the last step lets the run finish."""
     if threading.current_thread() is not threading.main_thread():
@@ -126,7 +126,7 @@ def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
                          "or use a one-step method (cn, beuler, theta, ssp)")
     ckpt = checkpoint.Checkpoint(Path(restart), scene) if restart is not None else None
     flag = StopFlag()
-    with _stop_on_signals(flag):
+    with stop_on_signals(flag):
         return _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times)
 
 

@@ -195,25 +195,37 @@ def _validate(spec: TableSpec) -> None:
 _GMSH_STARTED = False
 
 
-def _initialize(gmsh) -> None:
-    """gmsh.initialize once per process (gmsh 4.8 has no isInitialized)."""
+def _gmsh():
+    """gmsh, imported and initialised once per process (gmsh 4.8 has no isInitialized), with the
+    caller's SIGINT handler kept: gmsh sets SIGINT to its default on import (4.8) or in initialize
+    (4.13), and Ctrl-C would then kill a run instead of stopping it after a step (fem.run)."""
+    import signal
+    import threading
+
     global _GMSH_STARTED
-    if not _GMSH_STARTED:
-        gmsh.initialize([], readConfigFiles=False)
-        _GMSH_STARTED = True
+    main = threading.current_thread() is threading.main_thread()
+    handler = signal.getsignal(signal.SIGINT) if main else None
+    try:
+        import gmsh
+
+        if not _GMSH_STARTED:
+            gmsh.initialize([], readConfigFiles=False)
+            _GMSH_STARTED = True
+    finally:
+        if main and handler is not None:
+            signal.signal(signal.SIGINT, handler)
+    return gmsh
 
 
 def build(spec: TableSpec, comm):
     """(mesh, facet_tags) of the table: triangles partitioned over `comm`; a built-in shape's facets are
     tagged with their side's number (1, 2, …; a disc's rim 1), a file's with OPEN or WALL."""
-    import gmsh
-
     from . import compat
 
     _validate(spec)
     if spec.file is None:
         outline(spec)                              # every error of the shape before gmsh starts
-    _initialize(gmsh)
+    gmsh = _gmsh()
     gmsh.option.setNumber("General.Terminal", 0)
     err = None
     try:

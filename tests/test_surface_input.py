@@ -45,11 +45,9 @@ def _one_error_line(p, out, fragment: str):
 
 
 def _gmsh_file(tmp_path: Path, quads: bool) -> Path:
-    import gmsh
-
     from fem import table
 
-    table._initialize(gmsh)
+    gmsh = table._gmsh()
     gmsh.model.add("q")
     geo = gmsh.model.geo
     pts = [geo.addPoint(x, y, 0, 5.0) for x, y in ((0, 0), (20, 0), (20, 20), (0, 20))]

@@ -1,0 +1,144 @@
+"""2-D runs lose nothing: a restart from a checkpoint equals the uninterrupted run to the last bit;
+SIGTERM/SIGINT stop after a complete step with a checkpoint and valid outputs marked incomplete;
+a checkpoint of another scene, of a 1-D run, or a damaged one is refused with one line."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import OPEN_CELL, REPO, cli_env, run_cli, summary
+
+# a poured open disc with the interpolated exchange and DG-P1 (its limiter, its three values per
+# triangle), so that the checkpoint carries every kind of state
+SCENE = """
+[model]
+exchange = "interpolated"
+velocity = "linear"
+xi_prime = 3.0
+v_uh = 3.0
+theta_n = 0.5
+[table]
+shape = "disc"
+size = [12.0]
+cell_size = {cell}
+[heap]
+h0 = 0.0
+source = "min(1, max(0, 3 - r))"
+[scheme]
+degree = 1
+[output]
+times = {times}
+"""
+FULL, HALF = "[10.0, 25.0]", "[10.0]"
+
+
+def _scene(tmp_path, times: str, cell: float = 2.0, name: str = "disc"):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(SCENE.format(times=times, cell=cell))
+    return path
+
+
+def assert_same_fields(a, b) -> None:
+    """The same frames in fields.h5, bit for bit, the same outflow record and the same steps."""
+    with h5py.File(a / "fields.h5", "r") as fa, h5py.File(b / "fields.h5", "r") as fb:
+        frames = sorted(k for k in fa if k.startswith("frame"))
+        assert frames == sorted(k for k in fb if k.startswith("frame")) and frames
+        for k in frames:
+            for name in ("h", "R", "slope", "flux"):
+                assert np.array_equal(fa[k][name][()], fb[k][name][()]), (k, name)
+    assert (a / "outflow.csv").read_text() == (b / "outflow.csv").read_text()
+    sa, sb = summary(a), summary(b)
+    assert sa["steps"] == sb["steps"] and sa["t_final"] == sb["t_final"]
+    assert sb["complete"] is True
+    assert abs(sb["mass_balance_rel"]) <= 1e-10
+
+
+def test_restart_equals_an_uninterrupted_run(tmp_path):
+    full = run_cli("run", _scene(tmp_path, FULL), "--quiet", "--out", tmp_path / "full")
+    half = run_cli("run", _scene(tmp_path, HALF, name="half"), "--quiet", "--out", tmp_path / "half")
+    assert full.returncode == 0 and half.returncode == 0, full.stderr + half.stderr
+    assert (tmp_path / "half" / "checkpoint.h5").is_file()
+    rest = run_cli("run", _scene(tmp_path, FULL), "--quiet", "--out", tmp_path / "rest",
+                   "--restart", tmp_path / "half")
+    assert rest.returncode == 0, rest.stderr
+    assert summary(tmp_path / "rest")["restarted_from"] == str(tmp_path / "half")
+    assert_same_fields(tmp_path / "full", tmp_path / "rest")
+
+
+@pytest.mark.mpi
+def test_restart_on_two_ranks_from_a_serial_checkpoint(tmp_path):
+    """The checkpoint is in the canonical order of the table: two ranks continue a serial run (to
+    round-off, as two ranks agree with one: tests/test_mpi.py)."""
+    assert run_cli("run", _scene(tmp_path, FULL), "--quiet", "--out", tmp_path / "full").returncode == 0
+    assert run_cli("run", _scene(tmp_path, HALF, name="half"), "--quiet", "--out", tmp_path / "half").returncode == 0
+    rest = run_cli("run", _scene(tmp_path, FULL), "--quiet", "--out", tmp_path / "rest",
+                   "--restart", tmp_path / "half", ranks=2)
+    assert rest.returncode == 0, rest.stderr
+    with h5py.File(tmp_path / "full" / "fields.h5", "r") as fa, h5py.File(tmp_path / "rest" / "fields.h5", "r") as fb:
+        assert np.array_equal(fa["mesh/topology"][()], fb["mesh/topology"][()])
+        assert np.array_equal(fa["frame0/h"][()], fb["frame0/h"][()])        # restored, not recomputed
+        for name in ("h", "R"):
+            u, v = fa[f"frame1/{name}"][()], fb[f"frame1/{name}"][()]
+            assert np.max(np.abs(u - v)) <= 1e-12 * np.abs(u).max(), name
+    assert summary(tmp_path / "rest")["steps"] == summary(tmp_path / "full")["steps"]
+
+
+def test_restart_refuses_another_scene_a_1d_checkpoint_and_a_damaged_one(tmp_path):
+    assert run_cli("run", _scene(tmp_path, HALF, name="half"), "--quiet", "--out", tmp_path / "half").returncode == 0
+
+    def refused(scene, folder, words: str, out: str):
+        p = run_cli("run", scene, "--quiet", "--out", tmp_path / out, "--restart", folder)
+        assert p.returncode == 2 and words in p.stderr and "Traceback" not in p.stderr, p.stderr
+        assert p.stderr.count("fem: error:") == 1
+        assert not (tmp_path / out).exists()
+
+    refused(_scene(tmp_path, FULL, cell=2.5, name="other"), tmp_path / "half", "different model, table", "o1")
+    refused(_scene(tmp_path, FULL), tmp_path, "no checkpoint", "o2")
+    one_d = run_cli("run", OPEN_CELL, "--quiet", "--set", "mesh.cells=50", "--set", 'output.times=["0.5*t1"]',
+                    "--out", tmp_path / "oned")
+    assert one_d.returncode == 0, one_d.stderr
+    refused(_scene(tmp_path, FULL), tmp_path / "oned", "written by a 1-D run", "o3")
+    p = run_cli("run", OPEN_CELL, "--quiet", "--set", "mesh.cells=50", "--set", 'output.times=["0.5*t1", "t1"]',
+                "--out", tmp_path / "o4", "--restart", tmp_path / "half")
+    assert p.returncode == 2 and "written by a 2-D run" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    with h5py.File(tmp_path / "half" / "checkpoint.h5", "r+") as h5:       # one value changed
+        h5["state/h"][3] += 1e-9
+    refused(_scene(tmp_path, FULL), tmp_path / "half", "corrupt", "o5")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_leaves_valid_outputs_and_the_run_continues_bitwise(sig, tmp_path):
+    """Stopped by a signal between two output times, the run keeps a checkpoint at the step it
+    reached; continued from there, it ends with the fields of a run that was never stopped."""
+    times = "[2.0, 4.0, 150.0]"
+    scene = _scene(tmp_path, times)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "fem", "run", str(scene), "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(tmp_path.glob(".run.tmp-*/fields.h5"))) == 0:
+        time.sleep(0.1)
+    while time.time() < deadline and not list(tmp_path.glob(".run.tmp-*/checkpoint.h5")):
+        time.sleep(0.1)
+    time.sleep(0.3)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig, stderr
+    assert "interrupted by signal" in stderr and "Traceback" not in stderr
+    s = summary(out)
+    assert s["complete"] is False and 2.0 <= s["t_final"] < 150.0, s["t_final"]
+    with h5py.File(out / "checkpoint.h5", "r") as h5:
+        assert h5.attrs["t"] == s["t_final"]
+    with h5py.File(out / "fields.h5", "r") as h5:                    # valid and closed
+        assert len([k for k in h5 if k.startswith("frame")]) == len(s["times"]) >= 1
+    rest = run_cli("run", scene, "--quiet", "--out", tmp_path / "rest", "--restart", out)
+    assert rest.returncode == 0, rest.stderr
+    full = run_cli("run", scene, "--quiet", "--out", tmp_path / "full")
+    assert full.returncode == 0, full.stderr
+    assert_same_fields(tmp_path / "full", tmp_path / "rest")

@@ -36,6 +36,7 @@ degree = 1
 times = {times}
 """
 FULL, HALF = "[10.0, 25.0]", "[10.0]"
+LONG = "[2.0, 4.0, 60.0]"          # long enough to be stopped between its second and last output
 
 
 def _scene(tmp_path, times: str, cell: float = 2.0, name: str = "disc"):
@@ -57,6 +58,16 @@ def assert_same_fields(a, b) -> None:
     assert sa["steps"] == sb["steps"] and sa["t_final"] == sb["t_final"]
     assert sb["complete"] is True
     assert abs(sb["mass_balance_rel"]) <= 1e-10
+
+
+@pytest.fixture(scope="module")
+def long_run(tmp_path_factory):
+    """The uninterrupted run of the LONG scene, which the stopped and killed runs must reproduce."""
+    folder = tmp_path_factory.mktemp("long")
+    scene = _scene(folder, LONG)
+    p = run_cli("run", scene, "--quiet", "--out", folder / "full")
+    assert p.returncode == 0, p.stderr
+    return folder / "full"
 
 
 def test_restart_equals_an_uninterrupted_run(tmp_path):
@@ -113,11 +124,10 @@ def test_restart_refuses_another_scene_a_1d_checkpoint_and_a_damaged_one(tmp_pat
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_a_signal_leaves_valid_outputs_and_the_run_continues_bitwise(sig, tmp_path):
+def test_a_signal_leaves_valid_outputs_and_the_run_continues_bitwise(sig, tmp_path, long_run):
     """Stopped by a signal between two output times, the run keeps a checkpoint at the step it
     reached; continued from there, it ends with the fields of a run that was never stopped."""
-    times = "[2.0, 4.0, 150.0]"
-    scene = _scene(tmp_path, times)
+    scene = _scene(tmp_path, LONG)
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "fem", "run", str(scene), "--quiet", "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -132,13 +142,36 @@ def test_a_signal_leaves_valid_outputs_and_the_run_continues_bitwise(sig, tmp_pa
     assert proc.returncode == 128 + sig, stderr
     assert "interrupted by signal" in stderr and "Traceback" not in stderr
     s = summary(out)
-    assert s["complete"] is False and 2.0 <= s["t_final"] < 150.0, s["t_final"]
+    assert s["complete"] is False and 2.0 <= s["t_final"] < 60.0, s["t_final"]
     with h5py.File(out / "checkpoint.h5", "r") as h5:
         assert h5.attrs["t"] == s["t_final"]
     with h5py.File(out / "fields.h5", "r") as h5:                    # valid and closed
         assert len([k for k in h5 if k.startswith("frame")]) == len(s["times"]) >= 1
     rest = run_cli("run", scene, "--quiet", "--out", tmp_path / "rest", "--restart", out)
     assert rest.returncode == 0, rest.stderr
-    full = run_cli("run", scene, "--quiet", "--out", tmp_path / "full")
-    assert full.returncode == 0, full.stderr
-    assert_same_fields(tmp_path / "full", tmp_path / "rest")
+    assert_same_fields(long_run, tmp_path / "rest")
+
+
+def test_kill_9_after_a_checkpoint_loses_nothing_and_resumes_bitwise(tmp_path, long_run):
+    """SIGKILL after the first checkpoint: the dead run's folder is kept (it holds a valid checkpoint),
+    and continuing it into the same --out gives the fields of an uninterrupted run, bit for bit."""
+    from fem import checkpoint
+
+    scene = _scene(tmp_path, LONG)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "fem", "run", str(scene), "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob(".run.tmp-*/checkpoint.h5")):
+        time.sleep(0.05)
+    time.sleep(0.3)
+    assert proc.poll() is None, "the run finished before the kill"
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert not out.exists()
+    stale = sorted(tmp_path.glob(".run.tmp-*"))
+    assert len(stale) == 1 and checkpoint.valid_time(stale[0] / checkpoint.NAME) is not None
+    again = run_cli("run", scene, "--quiet", "--out", out, "--restart", stale[0])
+    assert again.returncode == 0, again.stderr
+    assert sorted(tmp_path.glob(".run.tmp-*")) == []           # continued, then removed
+    assert_same_fields(long_run, out)

@@ -161,6 +161,21 @@ def _check_spacetime(rows: dict) -> None:
             raise KeyError(f"spacetime/{key} has shape {rows[key].shape}, not {(len(t), len(edges) - 1)}")
 
 
+def verify(h5, path: Path, kind: str | None) -> None:
+    """An open checkpoint has its checksum and matches it (else SceneError; KeyError without one),
+    and was written by a run of its kind: None for 1-D, "surface" for 2-D."""
+    stored = h5.attrs.get("checksum")
+    if stored is None:
+        raise KeyError("checksum")
+    if checksum(h5) != stored:
+        raise SceneError(f"checkpoint {str(path)!r} is corrupt: its checksum does not match its "
+                         "contents (a torn or damaged file); restart from another checkpoint or from t = 0")
+    written = h5.attrs.get("kind")
+    if written != kind:
+        other = "a 2-D" if written == "surface" else "a 1-D"
+        raise SceneError(f"checkpoint {str(path)!r} was written by {other} run; restart it with its scene")
+
+
 def valid_time(path: Path) -> float | None:
     """The time of a readable checkpoint whose checksum matches, else None."""
     import h5py
@@ -185,15 +200,7 @@ class Checkpoint:
             raise SceneError(f"no checkpoint to restart from: {str(path)!r} does not exist")
         try:
             with h5py.File(path, "r") as h5:
-                stored = h5.attrs.get("checksum")
-                if stored is None:
-                    raise KeyError("checksum")
-                if checksum(h5) != stored:
-                    raise SceneError(f"checkpoint {str(path)!r} is corrupt: its checksum does not match its "
-                                     "contents (a torn or damaged file); restart from another checkpoint or from t = 0")
-                if h5.attrs.get("kind") == "surface":
-                    raise SceneError(f"checkpoint {str(path)!r} was written by a 2-D run; restart it with its "
-                                     "2-D scene")
+                verify(h5, path, kind=None)
                 self.attrs = dict(h5.attrs)
                 self.state = {n: np.asarray(h5[f"state/{n}"]) for n in h5["state"]}
                 self.record = {k: list(np.asarray(h5[f"record/{k}"])) for k in RECORD_LISTS}

@@ -161,7 +161,8 @@ def poured_equilibrium(result, source_radius: float, bins: int = 8) -> dict:
 
 def equilibrium_drift(result, duration: float) -> dict:
     """Continue a run from its last frame for `duration`: the rel. L1 change of h and of R (the
-    triangle means).  At the scheme's equilibrium both stay at round-off: it is well-balanced."""
+    triangle means).  At the scheme's equilibrium both stay at round-off: it is well-balanced.
+    The clock restarts at 0, so the source must not depend on t."""
     surf = result.surface
     _one_rank(surf)
     h1, R1 = result.frames["h"][-1].copy(), result.frames["R"][-1].copy()
@@ -176,6 +177,8 @@ def poured_exact_state(surf, sc: heap.SurfaceScene, source_radius: float):
     """(h, R) of the exact equilibrium of `poured_scene`: h = θ_n (L − r) at the vertices, and on the
     triangles (DG-P0) the R with Q(R) = F(r)/(2πr), F(r) the source poured within r."""
     _one_rank(surf)
+    if surf.degree != 0:
+        raise SceneError("poured_exact_state fills a DG-P0 layer; use scheme.degree = 0")
     L, flux = sc.table.size[0], sc.surface_model().model.flux
     rv = np.hypot(surf.X[:, 0], surf.X[:, 1])
     h = sc.theta_n * (L - rv)

@@ -324,7 +324,9 @@ class SurfaceStepper:
                 each_step(self)
             if self.progress is not None:
                 self.progress(self.t)
-            if self.stop_flag is not None:            # every rank stops after the same step
+            # every rank stops after the same step; not on the step that reaches t_out, whose frame
+            # and checkpoint come first (a signal after the last step lets the run finish)
+            if self.stop_flag is not None and self.t < t_out:
                 signum = self.comm.allreduce(int(self.stop_flag.signum or 0), op=MPI.MAX)
                 if signum:
                     from .stepper import Interrupted
@@ -453,15 +455,19 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
             stop = exc
             if folder is not None:
                 ckpt_mod.save(folder.path / "checkpoint.h5", sc, stepper, table, result, exc.t, done, mass0)
+        except SolverError as exc:          # keep the frames so far; the last checkpoint stays good
+            stop = exc
         bar.done()
+        failed = isinstance(stop, SolverError)
         result.times = times[:done]
         h, R, _ = stepper.state
         q = stepper.outflow()
         poured_total = _poured(surf, result) if surf.source is not None else 0.0
         mass = surf.mass(h, R)
-        balance = (mass + float(np.sum(q)) - poured_total - mass0) / max(mass0 + poured_total, 1e-300)
-        Rmax = comm.allreduce(max(max(float(np.max(np.abs(R_), initial=0.0)) for R_ in result.frames["R"]),
-                                  1e-300), op=MPI.MAX)
+        balance = (float("nan") if failed else
+                   (mass + float(np.sum(q)) - poured_total - mass0) / max(mass0 + poured_total, 1e-300))
+        R_top = max([float(np.max(np.abs(R_), initial=0.0)) for R_ in [*result.frames["R"], R]])
+        Rmax = comm.allreduce(max(R_top if np.isfinite(R_top) else 0.0, 1e-300), op=MPI.MAX)
         result.summary = {
             "scene": sc.name, "dimension": 2, "ranks": comm.size, "triangles": quality["triangles"],
             "vertices": vertices, "dofs_R": comm.allreduce(surf.nR), "steps": stepper.steps,
@@ -470,6 +476,7 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
             "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
             "mass_balance_rel": balance, "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
             "mesh_quality": quality, "events": events, "times": times[:done], "complete": stop is None,
+            "failure": str(stop) if failed else None,
             "restarted_from": str(restart) if restart is not None else None,
         }
         if folder is not None:
@@ -479,11 +486,15 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
             io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, surf)
             target = folder.target
             if stop is not None and folder.target_exists():
-                target = folder.target.with_name(folder.target.name + ".interrupted")
+                target = folder.target.with_name(folder.target.name + (".failed" if failed else ".interrupted"))
             result.out_dir = folder.commit(target)
             if restart is not None and stop is None:
                 folder.drop_stale(Path(restart))     # its progress is now in --out
             folder = None
+        if failed:
+            where = f"; the output so far is in {result.out_dir} (summary.json: complete = false)" \
+                if result.out_dir else ""
+            raise SolverError(f"{stop}{where}")
         if stop is not None:
             raise RunInterrupted(stop.signum, stop.t, result)
         return result
@@ -633,6 +644,8 @@ class SurfaceXDMF:
         X[:, :2] = self.table.geometry
         self.h5["mesh/geometry"] = X
         self.h5["mesh/topology"] = self.table.topology.astype(np.int64)
+        self.h5.flush()
+        self._write_xml()                            # valid, with no frame yet
 
     def write(self, t: float, h, R) -> None:
         surf = self.surf

@@ -395,16 +395,17 @@ class Surface:
         m = self.smodel.model
         R, n = self.R, ufl.FacetNormal(self.mesh)
         positive = float(m.exchange_rate(0.0)) == 0.0
-        Rp = ufl.max_value(R, 0.0) if positive else R
-        Q = m.flux
+        # where the exchange vanishes with R, the flux is taken at R⁺ = max(R, 0) everywhere (volume,
+        # facets, open edges), so that a round-off undershoot carries no negative mass anywhere
+        Q = (lambda r: m.flux(ufl.max_value(r, 0.0))) if positive else m.flux
         s = self.direction()
         ds = compat.ds_measure(self.mesh, self.facet_tags)
-        transport = dg_transport(R, wR, Q, s, n, [ds(t) for t in self.sides.open_tags], positive_trace=positive)
+        transport = dg_transport(R, wR, Q, s, n, [ds(t) for t in self.sides.open_tags])
         self.rhs_R = compat.compile_form(-transport + (self.exch + self.f) * wR * ufl.dx)
         self.outflow_forms = {t: compat.compile_form(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
                               for t in self.sides.open_tags}
         self.slope_expr = ufl.sqrt(ufl.dot(ufl.grad(self.h), ufl.grad(self.h)))
-        self.flux_expr = Q(Rp) * s
+        self.flux_expr = Q(R) * s
 
     # -- the right-hand side ----------------------------------------------------------------
     def load(self, h: np.ndarray, R: np.ndarray) -> None:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .checkpoint import NAME, atomic_write, checksum
+from .checkpoint import NAME, atomic_write, verify
 from .errors import SceneError, on_rank0
 
 KIND = "surface"
@@ -104,15 +104,7 @@ class SurfaceCheckpoint:
             raise SceneError(f"no checkpoint to restart from: {str(path)!r} does not exist")
         try:
             with h5py.File(path, "r") as h5:
-                stored = h5.attrs.get("checksum")
-                if stored is None:
-                    raise KeyError("checksum")
-                if checksum(h5) != stored:
-                    raise SceneError(f"checkpoint {str(path)!r} is corrupt: its checksum does not match its "
-                                     "contents (a torn or damaged file); restart from another checkpoint or from t = 0")
-                if h5.attrs.get("kind") != KIND:
-                    raise SceneError(f"checkpoint {str(path)!r} was written by a 1-D run; restart it with its "
-                                     "1-D scene")
+                verify(h5, path, kind=KIND)
                 attrs = {k: h5.attrs[k] for k in ("t", "step", "mass0", "min_R", "frames", "scene")}
                 times = np.asarray(h5["frames/times"], dtype=float)
                 attrs["frame_times"] = list(times)

@@ -28,7 +28,7 @@ shape = "disc"
 size = [12.0]
 cell_size = {cell}
 [heap]
-h0 = 0.0
+h0 = "0.2 * delta"
 source = "min(1, max(0, 3 - r))"
 [scheme]
 degree = 1
@@ -55,9 +55,11 @@ def assert_same_fields(a, b) -> None:
                 assert np.array_equal(fa[k][name][()], fb[k][name][()]), (k, name)
     assert (a / "outflow.csv").read_text() == (b / "outflow.csv").read_text()
     sa, sb = summary(a), summary(b)
-    assert sa["steps"] == sb["steps"] and sa["t_final"] == sb["t_final"]
-    assert sb["complete"] is True
+    assert sb["complete"] is True and sb["mass_initial"] > 0
     assert abs(sb["mass_balance_rel"]) <= 1e-10
+    for key in ("wall_s", "restarted_from"):
+        sa.pop(key), sb.pop(key)
+    assert sa == sb                            # steps, times, masses, poured, outflow, min R, ...
 
 
 @pytest.fixture(scope="module")
@@ -175,3 +177,54 @@ def test_kill_9_after_a_checkpoint_loses_nothing_and_resumes_bitwise(tmp_path, l
     assert again.returncode == 0, again.stderr
     assert sorted(tmp_path.glob(".run.tmp-*")) == []           # continued, then removed
     assert_same_fields(long_run, out)
+
+
+def test_a_signal_before_the_first_output_time_keeps_a_checkpoint(tmp_path, long_run):
+    """Stopped before its first output time (here as soon as its output folder exists), the run
+    still stops after one complete step, with a checkpoint, a valid fields.xdmf without frames and
+    the summary marked incomplete; continued, it is the uninterrupted run."""
+    scene = _scene(tmp_path, LONG)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "fem", "run", str(scene), "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob(".run.tmp-*/fields.xdmf")):
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, stderr
+    s = summary(out)
+    assert s["complete"] is False and s["times"] == [] and 0 < s["t_final"] < 2.0, s
+    assert (out / "checkpoint.h5").is_file() and (out / "fields.xdmf").is_file()
+    rest = run_cli("run", scene, "--quiet", "--out", tmp_path / "rest", "--restart", out)
+    assert rest.returncode == 0, rest.stderr
+    assert_same_fields(long_run, tmp_path / "rest")
+
+
+def test_a_solver_failure_keeps_the_frames_and_the_last_checkpoint(tmp_path, monkeypatch):
+    """A state that stops being finite (injected after t = 3) ends the run with one error, and the
+    frames and checkpoint written before it are kept, marked incomplete, beside an existing --out."""
+    from fem import heap
+    from fem.errors import SolverError
+    from fem.surface import Surface
+
+    rates = Surface.rates
+
+    def broken(self, t, h, R, dh, dR, outflow=None):
+        rates(self, t, h, R, dh, dR, outflow)
+        if t > 3.0:
+            dR[:] = np.nan
+    monkeypatch.setattr(Surface, "rates", broken)
+    sc = heap.load(_scene(tmp_path, LONG))
+    (tmp_path / "out").mkdir()
+    with pytest.raises(SolverError, match="not finite") as err:
+        heap.run(sc, out=tmp_path / "out", overwrite=True)
+    failed = tmp_path / "out.failed"
+    assert str(failed) in str(err.value)
+    s = summary(failed)
+    assert s["complete"] is False and "not finite" in s["failure"] and s["times"] == [2.0]
+    with h5py.File(failed / "checkpoint.h5", "r") as h5:
+        assert h5.attrs["t"] == 2.0 and h5.attrs["frames"] == 1
+    with h5py.File(failed / "fields.h5", "r") as h5:
+        assert [k for k in h5 if k.startswith("frame")] == ["frame0"]
+    assert list((tmp_path / "out").iterdir()) == []            # the old results untouched

@@ -176,6 +176,20 @@ def verify(h5, path: Path, kind: str | None) -> None:
         raise SceneError(f"checkpoint {str(path)!r} was written by {other} run; restart it with its scene")
 
 
+def check_output_times(times, frame_times, t: float) -> None:
+    """A restart's output times continue those of its checkpoint (taken at t): the same ones up to
+    it, and none before t after them (else SceneError)."""
+    done = len(frame_times)
+    if len(times) < done:
+        raise SceneError(f"the checkpoint holds {done} output times, more than the scene's {len(times)}: "
+                         "nothing to continue")
+    if not np.allclose(times[:done], frame_times, rtol=1e-14, atol=0.0):
+        raise SceneError("the scene's output times up to the checkpoint differ from the run's")
+    if done < len(times) and times[done] < t * (1 - 1e-14):
+        raise SceneError(f"the scene's output time {times[done]:.6g} lies before the checkpoint "
+                         f"(t = {t:.6g}); add no output times before it")
+
+
 def valid_time(path: Path) -> float | None:
     """The time of a readable checkpoint whose checksum matches, else None."""
     import h5py
@@ -232,17 +246,8 @@ class Checkpoint:
         if self.attrs["scene"] != scene_key(scene, mesh_hash):
             raise SceneError(f"checkpoint {str(path)!r} was written by a different model, cell, mesh or "
                              "scheme; restart with the scene that wrote it")
-        times = scene.output_times()
-        done = len(self.frame_times)
         self.t = float(self.attrs["t"])
-        if len(times) < done:
-            raise SceneError(f"the checkpoint holds {done} output times, more than the scene's {len(times)}: "
-                             "nothing to continue")
-        if not np.allclose(times[:done], self.frame_times, rtol=1e-14, atol=0.0):
-            raise SceneError("the scene's output times up to the checkpoint differ from the run's")
-        if done < len(times) and times[done] < self.t * (1 - 1e-14):
-            raise SceneError(f"the scene's output time {times[done]:.6g} lies before the checkpoint "
-                             f"(t = {self.t:.6g}); add no output times before it")
+        check_output_times(scene.output_times(), self.frame_times, self.t)
 
     def restore(self, stepper, layouts, result) -> None:
         """Put the state, time, Δt, outflow and records back into a fresh stepper, and the

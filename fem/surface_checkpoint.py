@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .checkpoint import NAME, atomic_write, verify
+from .checkpoint import NAME, atomic_write, check_output_times, verify
 from .errors import SceneError, on_rank0
 
 KIND = "surface"
@@ -126,15 +126,7 @@ class SurfaceCheckpoint:
         if self.attrs["scene"] != key:
             raise SceneError(f"checkpoint {str(self.path)!r} was written by a different model, table, mesh, heap "
                              "or scheme; restart with the scene that wrote it")
-        done = len(self.frame_times)
-        if len(times) < done:
-            raise SceneError(f"the checkpoint holds {done} output times, more than the scene's {len(times)}: "
-                             "nothing to continue")
-        if not np.allclose(times[:done], self.frame_times, rtol=1e-14, atol=0.0):
-            raise SceneError("the scene's output times up to the checkpoint differ from the run's")
-        if done < len(times) and times[done] < self.t * (1 - 1e-14):
-            raise SceneError(f"the scene's output time {times[done]:.6g} lies before the checkpoint "
-                             f"(t = {self.t:.6g}); add no output times before it")
+        check_output_times(times, self.frame_times, self.t)
 
     def restore(self, stepper, table, result) -> int:
         """Put the state, time, step count, outflow, records and frames back (collective); the number

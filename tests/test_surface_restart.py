@@ -62,6 +62,18 @@ def assert_same_fields(a, b) -> None:
     assert sa == sb                            # steps, times, masses, poured, outflow, min R, ...
 
 
+def _start_and_wait(tmp_path, scene, *patterns: str, poll: float = 0.05):
+    """`fem run SCENE --out tmp_path/run` as a new process, returned once each glob pattern (in the
+    run's temporary folder) has matched, in turn."""
+    cmd = [sys.executable, "-m", "fem", "run", str(scene), "--quiet", "--out", str(tmp_path / "run")]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    for pattern in patterns:
+        while time.time() < deadline and not list(tmp_path.glob(f".run.tmp-*/{pattern}")):
+            time.sleep(poll)
+    return proc
+
+
 @pytest.fixture(scope="module")
 def long_run(tmp_path_factory):
     """The uninterrupted run of the LONG scene, which the stopped and killed runs must reproduce."""
@@ -131,13 +143,7 @@ def test_a_signal_leaves_valid_outputs_and_the_run_continues_bitwise(sig, tmp_pa
     reached; continued from there, it ends with the fields of a run that was never stopped."""
     scene = _scene(tmp_path, LONG)
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "fem", "run", str(scene), "--quiet", "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list(tmp_path.glob(".run.tmp-*/fields.h5"))) == 0:
-        time.sleep(0.1)
-    while time.time() < deadline and not list(tmp_path.glob(".run.tmp-*/checkpoint.h5")):
-        time.sleep(0.1)
+    proc = _start_and_wait(tmp_path, scene, "fields.h5", "checkpoint.h5", poll=0.1)
     time.sleep(0.3)
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=120)
@@ -161,11 +167,7 @@ def test_kill_9_after_a_checkpoint_loses_nothing_and_resumes_bitwise(tmp_path, l
 
     scene = _scene(tmp_path, LONG)
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "fem", "run", str(scene), "--quiet", "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list(tmp_path.glob(".run.tmp-*/checkpoint.h5")):
-        time.sleep(0.05)
+    proc = _start_and_wait(tmp_path, scene, "checkpoint.h5")
     time.sleep(0.3)
     assert proc.poll() is None, "the run finished before the kill"
     proc.send_signal(signal.SIGKILL)
@@ -185,11 +187,7 @@ def test_a_signal_before_the_first_output_time_keeps_a_checkpoint(tmp_path, long
     the summary marked incomplete; continued, it is the uninterrupted run."""
     scene = _scene(tmp_path, LONG)
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "fem", "run", str(scene), "--quiet", "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list(tmp_path.glob(".run.tmp-*/fields.xdmf")):
-        time.sleep(0.01)
+    proc = _start_and_wait(tmp_path, scene, "fields.xdmf", poll=0.01)
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, stderr

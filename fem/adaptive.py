@@ -28,10 +28,10 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import adapt, compat, fused, native
+from . import adapt, compat, fused, native, stepping
 from .discretisation import Discretisation
 from .errors import SceneError, SolverError
-from .stepper import SUBNORMAL, ssp_coefficient
+from .stepper import SUBNORMAL
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +139,7 @@ class AdaptiveRun:
             raise SceneError(f"adaptive meshes need explicit DG with ts = 'ssp', got {s.family} {s.ts}")
         if not scene.cell.uniform_zero_seed or scene.cell.R_in != 0.0:
             raise SceneError("adaptive meshes start from R(x, 0) = 0 without inflow (cell.R0 = 0, cell.R_in = 0)")
-        limit = ssp_coefficient() / (2 * s.degree + 1)
+        limit = stepping.ssp_coefficient() / (2 * s.degree + 1)
         if s.cfl > limit:
             raise SceneError(f"scheme.cfl = {s.cfl} exceeds the stability limit {limit:.4g} of the SSP method "
                              f"with DG-P{s.degree}")
@@ -231,14 +231,16 @@ class AdaptiveRun:
             if not np.array_equal(new_levels, levels):
                 x_new = adapt.vertices(self.L, new_levels)
                 U = self._transferred(segment.U, segment.x, x_new)
+                t, steps = segment.t, segment.steps
                 segment.close()
-                segment = _Segment(self, x_new, U, segment.t, segment.steps, res)
+                segment = _Segment(self, x_new, U, t, steps, res)
                 levels = new_levels
                 res.regrids += 1
                 res.meshes.append((segment.t, levels.copy()))
+        steps = segment.steps
         segment.close()
         res.mass_balance = (self._integral(segment.U, segment.x) + segment.U[-1] - mass0) / mass0
-        res.dofs_mean = res.dof_steps / max(segment.steps, 1)
+        res.dofs_mean = res.dof_steps / max(steps, 1)
         return res
 
     def _pilot(self, t_first: float, res: AdaptiveResult) -> np.ndarray:
@@ -273,12 +275,13 @@ class AdaptiveRun:
         return out
 
 
-class _Segment:
-    """One mesh of an adaptive run: its compiled stage, a TS with it as the C right-hand side, and
-    the post-step control.  `advance` steps until a time or a number of steps."""
+class _Segment(stepping.Stepper):
+    """One mesh of an adaptive run: its compiled stage as TS's C right-hand side, on the stepper of
+    every fem run (fem.stepping), with the post-step control `_MeshControl`."""
 
     def __init__(self, run: AdaptiveRun, x: np.ndarray, U: np.ndarray, t: float, steps: int, res: AdaptiveResult):
-        self.run, self.x, self.U, self.t, self.steps, self.res = run, x, U, t, steps, res
+        super().__init__(MPI.COMM_SELF)
+        self.run, self.x, self.U, self.res = run, x, U, res
         self.cells = len(x) - 1
         self.n = self.cells * run.m
         self.h = np.diff(x)
@@ -287,65 +290,58 @@ class _Segment:
         self.X = PETSc.Vec().createSeq(self.n + 1, comm=PETSc.COMM_SELF)
         self.X.getArray()[:] = U
         self.F = self.X.duplicate()
-        ts = self.ts = PETSc.TS().create(comm=PETSc.COMM_SELF)
-        ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
-        ts.setType("ssp")
-        native.set_ssp(ts, *run.ssp)
-        self.rhs = native.NativeRHS(self.stage, ts, self.F, self.n + 1)
-        ts.setPostStep(self._post_step)
-        ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
-        ts.setTime(t)
-        ts.setStepNumber(steps)
+        self.ts.setType("ssp")
+        native.set_ssp(self.ts, *run.ssp)
+        self.rhs = native.NativeRHS(self.stage, self.ts, self.F, self.n + 1)
         self.growth = run.cell.eta * run.cell.model.exchange.max_rate()
+        self.start(_MeshControl(self), stepping.FiniteGuard(
+            {name: (np.arange(self.cells)[:, None] * run.m + cols[None, :]).ravel()
+             for name, cols in run.cols.items()}, self.comm))
+        if self.ts.getType() != "ssp":
+            raise SceneError(f"PETSc option -ts_type {self.ts.getType()} is not available on adaptive meshes: "
+                             "they step with explicit SSP Runge–Kutta (-ts_ssp_type, -ts_ssp_nstages)")
         _scan(self.X.getArray(), self.n, run.m, run.cols["R"], SUBNORMAL, self.near)
         dt = run._dt(self.h, self.near, 0.0)
-        self.dt = run._dt(self.h, self.near, self.growth * dt)    # the first step on this mesh
-        self.failure: str | None = None
+        self.resume_at(t, steps, run._dt(self.h, self.near, self.growth * dt))    # the first step on this mesh
 
     def advance(self, goal: float, max_steps: int) -> bool:
         """Step towards `goal`, at most max_steps steps; True if it was reached."""
-        ts = self.ts
-        ts.setMaxTime(goal)
-        ts.setMaxSteps(self.steps + max_steps)
-        ts.setTimeStep(min(self.dt, goal - self.t))
-        ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
-        try:
-            ts.solve(self.X)
-        except PETSc.Error as exc:
-            raise SolverError(f"adaptive run: TS failed at t = {ts.getTime():.6g} (PETSc error {exc.ierr})") from None
-        if self.failure:
-            raise SolverError(f"adaptive run: {self.failure}")
-        if ts.getConvergedReason() < 0:
-            raise SolverError(f"adaptive run: TS stopped at t = {ts.getTime():.6g}, reason {ts.getConvergedReason()}")
-        self.t, self.steps = float(ts.getTime()), int(ts.getStepNumber())
+        reached = self.advance_to(goal, max_steps)
         self.U = self.X.getArray(readonly=True).copy()
-        return bool(np.isclose(self.t, goal, rtol=1e-12, atol=1e-12))
-
-    def _post_step(self, ts) -> None:
-        run, n, m = self.run, self.n, self.run.m
-        a = self.X.getArray()
-        R_cols = run.cols["R"]
-        finite, low = _scan(a, n, m, R_cols, SUBNORMAL, self.near)
-        if not finite:
-            self.failure = f"non-finite value at step {ts.getStepNumber()}, t = {ts.getTime():.6g}"
-            ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
-            return
-        if run.scheme.limiter and (low < 0.0 or m == 6):
-            u = a[:n].reshape(self.cells, m)
-            R = u[:, R_cols]
-            changed = positivity(R, run.nodes["R"], run.weights["R"], self.h)
-            if changed:
-                u[:, R_cols] = R
-                self.res.limited_cells += changed
-                _scan(a, n, m, R_cols, SUBNORMAL, self.near)
-        rate = max(self.growth, self.rhs.take_rate())
-        dt = run._dt(self.h, self.near, 0.0)
-        self.dt = run._dt(self.h, self.near, rate * dt)
-        self.res.dof_steps += n
-        left = ts.getMaxTime() - ts.getTime()
-        ts.setTimeStep(min(self.dt, left) if left > 0 else self.dt)
+        return reached
 
     def close(self) -> None:
         self.ts.destroy()
         self.X.destroy()
-        self.F.destroy()
+
+
+class _MeshControl(stepping.StepControl):
+    """The adaptive run's post-step objects on one mesh: the subnormal flush and scan, the Zhang–Shu
+    limiter (cell means kept) and the cell-wise CFL bound with the growth predictor."""
+
+    def __init__(self, seg: _Segment):
+        self.seg = seg
+        self.low = 0.0
+
+    def scan(self, step) -> tuple[bool, tuple]:
+        seg = self.seg
+        finite, self.low = _scan(step.state, seg.n, seg.run.m, seg.run.cols["R"], SUBNORMAL, seg.near)
+        return finite, ()
+
+    def after_step(self, step, maxima: tuple) -> float:
+        seg = self.seg
+        run, n, m = seg.run, seg.n, seg.run.m
+        a = step.state
+        R_cols = run.cols["R"]
+        if run.scheme.limiter and (self.low < 0.0 or m == 6):
+            u = a[:n].reshape(seg.cells, m)
+            R = u[:, R_cols]
+            changed = positivity(R, run.nodes["R"], run.weights["R"], seg.h)
+            if changed:
+                u[:, R_cols] = R
+                seg.res.limited_cells += changed
+                _scan(a, n, m, R_cols, SUBNORMAL, seg.near)
+        rate = max(seg.growth, seg.rhs.take_rate())
+        dt = run._dt(seg.h, seg.near, 0.0)
+        seg.res.dof_steps += n
+        return run._dt(seg.h, seg.near, rate * dt)

@@ -167,7 +167,7 @@ def equilibrium_drift(result, duration: float) -> dict:
     _one_rank(surf)
     h1, R1 = result.frames["h"][-1].copy(), result.frames["R"][-1].copy()
     stepper = heap.SurfaceStepper(surf, h1, R1, result.scene.scheme.cfl)
-    stepper.advance(duration)
+    stepper.advance_to(duration)
     h, R, _ = stepper.state
     return {"duration": duration, "steps": stepper.steps, "drift_h": rel_l1(surf.lumped, h, h1),
             "drift_R": rel_l1(surf.areas_cell, surf.cell_means(R), surf.cell_means(R1))}

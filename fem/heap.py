@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from . import scene as scene_mod
+from . import scene as scene_mod, stepping
 from .errors import RunInterrupted, SceneError, SolverError
 
 log = logging.getLogger(__name__)
@@ -241,16 +241,47 @@ def _side_names(spec) -> list[str]:
     return [f"side{k + 1}" for k in range(n)]
 
 
-class SurfaceStepper:
-    """PETSc TS (SSP Runge–Kutta, rks3 with 4 stages) over the state (h, R, cumulative outflow of each
-    open side): the owned vertices and triangles of each rank, the outflow on rank 0."""
+class TableControl:
+    """The table's post-step objects (fem.stepping): the vertex-based limiter of a DG-P1 layer (a
+    device: it runs before the scan), the record of min R and of the outflow rows, and the step
+    Δt = cfl × (the SSP coefficient) × the forward-Euler bound of both monotone parts."""
 
-    def __init__(self, surf, h0, R0, cfl: float, progress=None, stop_flag=None):
+    def __init__(self, st: "SurfaceStepper"):
+        self.st = st
+
+    def scan(self, step) -> tuple[bool, tuple]:
+        st = self.st
+        nh, nR = st.nh, st.nR
+        R = step.state[nh:nh + nR]
+        st.surf.limit(R)
+        # a flag, not the minimum: a NaN on one rank would drop out of a MIN reduction
+        finite = bool(np.isfinite(float(step.state[:nh].sum())) and np.isfinite(float(R.sum())))
+        return finite, (-float(R.min(initial=0.0)), max(float(np.max(R, initial=0.0)), 0.0))
+
+    def after_step(self, step, maxima: tuple) -> float:
+        st = self.st
+        neg_min, R_top = maxima
+        st.min_R = min(st.min_R, -float(neg_min))
+        for record in st.records:
+            record(st)
+        return self.dt(float(R_top))
+
+    def dt(self, R_top: float) -> float:
+        st = self.st
+        return st.cfl * st.ssp * st.surf.stable_dt_at(R_top)
+
+
+class SurfaceStepper(stepping.Stepper):
+    """The table's TS (SSP Runge–Kutta, rks3 with 4 stages unless the PETSc options name another) on
+    `fem.stepping.Stepper`, over the state (h, R, cumulative outflow of each open side): the owned
+    vertices and triangles of each rank, the outflow on rank 0.  `records` are called after every
+    accepted step with the stepper."""
+
+    def __init__(self, surf, h0, R0, cfl: float, progress=None, stop_flag=None, records=()):
         from petsc4py import PETSc
 
-        self.surf, self.cfl, self.progress = surf, cfl, progress
-        self.stop_flag = stop_flag                   # .signum is set by a signal handler (fem.run)
-        self.comm = surf.comm
+        super().__init__(surf.comm, progress, stop_flag)
+        self.surf, self.cfl, self.records = surf, cfl, list(records)
         self.nh, self.nR = surf.nh, surf.nR
         self.nq = len(surf.sides.open_tags) if self.comm.rank == 0 else 0
         n = self.nh + self.nR + self.nq
@@ -258,22 +289,25 @@ class SurfaceStepper:
         x = self.X.getArray()
         x[: self.nh], x[self.nh: self.nh + self.nR], x[self.nh + self.nR:] = h0[: self.nh], R0[: self.nR], 0.0
         self.F = self.X.duplicate()
-        self.ts = PETSc.TS().create(comm=self.comm)
-        self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         self.ts.setType("ssp")
-        opts = PETSc.Options()
-        opts.setValue("ts_ssp_type", "rks3")
-        opts.setValue("ts_ssp_nstages", 4)
-        self.ssp = 2.0
+        stepping.ssp_defaults()
         self.ts.setRHSFunction(self._rhs, self.F)
-        self.ts.setFromOptions()
-        self.ts.setSolution(self.X)
-        self.ts.setTime(0.0)
-        self.ts.setMaxSteps(2 ** 31 - 1)
-        self.ts.setMaxTime(1e300)
-        self.ts.setUp()
-        self.t, self.steps = 0.0, 0
+        self.control = TableControl(self)
+        self.start(self.control, stepping.FiniteGuard(
+            {"h": slice(0, self.nh), "R": slice(self.nh, self.nh + self.nR)}, self.comm))
+        if self.ts.getType() != "ssp":
+            raise SolverError(f"PETSc option -ts_type {self.ts.getType()} is not available for a 2-D scene: "
+                              "its stepper is explicit SSP Runge–Kutta (-ts_ssp_type, -ts_ssp_nstages)")
+        self.ssp = stepping.ssp_coefficient()
+        if self.ssp <= 0:
+            raise SolverError("the SSP method chosen by the PETSc options has no known SSP coefficient")
         self.min_R = self.comm.allreduce(float(np.min(R0[: self.nR], initial=0.0)), op=MPI.MIN)
+        self.dt_next = self._dt_of_state()
+
+    def _dt_of_state(self) -> float:
+        R = self.state[1]
+        R_top = self.comm.allreduce(max(float(np.max(R, initial=0.0)), 0.0), op=MPI.MAX)
+        return self.control.dt(R_top)
 
     def _rhs(self, ts, t, X, F) -> None:
         x = X.getArray(readonly=True)
@@ -294,44 +328,12 @@ class SurfaceStepper:
         x[: self.nh], x[self.nh: self.nh + self.nR] = h[: self.nh], R[: self.nR]
         if self.nq:
             x[self.nh + self.nR:] = outflow
-        self.t, self.steps, self.min_R = float(t), int(steps), float(min_R)
-        self.ts.setTime(self.t)
+        self.min_R = float(min_R)
+        self.resume_at(float(t), int(steps), self._dt_of_state())
 
     def outflow(self) -> np.ndarray:
         """The cumulative outflow of every open side, on every rank."""
         return np.asarray(self.comm.bcast(np.array(self.state[2]), root=0))
-
-    def advance(self, t_out: float, each_step=None) -> None:
-        while self.t < t_out * (1 - 1e-14):
-            h, R, _ = self.state
-            dt = self.cfl * self.ssp * self.surf.stable_dt(R)
-            if t_out - self.t <= dt * (1 + 1e-12):
-                dt = t_out - self.t
-            self.ts.setTime(self.t)
-            self.ts.setTimeStep(dt)
-            self.ts.step()
-            self.t = self.t + dt if self.t + dt < t_out else t_out
-            self.steps += 1
-            self.surf.limit(self.X.getArray()[self.nh:self.nh + self.nR])
-            h, R, _ = self.state
-            # a flag, not the minimum: a NaN on one rank would drop out of a MIN reduction
-            finite = bool(np.isfinite(float(h.sum())) and np.isfinite(float(R.sum())))
-            if not self.comm.allreduce(finite, op=MPI.LAND):
-                raise SolverError(f"the 2-D state is not finite at t = {self.t:.6g} (step {self.steps})")
-            Rmin = self.comm.allreduce(float(R.min(initial=0.0)), op=MPI.MIN)
-            self.min_R = min(self.min_R, Rmin)
-            if each_step is not None:
-                each_step(self)
-            if self.progress is not None:
-                self.progress(self.t)
-            # every rank stops after the same step; not on the step that reaches t_out, whose frame
-            # and checkpoint come first (a signal after the last step lets the run finish)
-            if self.stop_flag is not None and self.t < t_out:
-                signum = self.comm.allreduce(int(self.stop_flag.signum or 0), op=MPI.MAX)
-                if signum:
-                    from .stepper import Interrupted
-
-                    raise Interrupted(signum, self.t)
 
 
 @dataclass
@@ -357,7 +359,7 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
     """Run a 2-D scene; with `out`, write fields.xdmf, table.xdmf, outflow.csv, summary.json and a
     checkpoint there.  With `restart`, continue from that folder's checkpoint.  SIGINT and SIGTERM stop
     the run after a complete step, with a checkpoint and the partial outputs (RunInterrupted)."""
-    from .run import StopFlag, stop_on_signals
+    from .run_path import StopFlag, stop_on_signals
 
     comm = comm or MPI.COMM_WORLD
     flag = StopFlag()
@@ -368,8 +370,7 @@ def run(sc: SurfaceScene, out=None, overwrite: bool = False, progress: bool = Fa
 def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
     from . import compat, io, table as T
     from . import surface_checkpoint as ckpt_mod
-    from .run import Progress
-    from .stepper import Interrupted
+    from .run_path import Progress, commit, raise_stop, step_through
     from .surface import Surface
 
     wall0 = time.perf_counter()
@@ -417,14 +418,14 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
                  quality["triangles"], vertices, quality["radius_ratio_min"], comm.size, times[-1],
                  f", restarting at t = {ckpt.t:.6g}" if ckpt else "")
         bar = Progress(times[-1], comm, progress)
-        stepper = SurfaceStepper(surf, h0, R0, sc.scheme.cfl, progress=bar, stop_flag=flag)
         result = SurfaceResult(sc, times, frames={"h": [], "R": []}, surface=surf)
-        mass0 = surf.mass(h0, R0)
-        table = CanonicalTable(surf) if (folder is not None or ckpt is not None) else None
 
-        def each_step(st):
+        def outflow_row(st):
             result.outflow_t.append(st.t)
             result.outflow_q.append(np.array(st.state[2]))
+        stepper = SurfaceStepper(surf, h0, R0, sc.scheme.cfl, progress=bar, stop_flag=flag, records=[outflow_row])
+        mass0 = surf.mass(h0, R0)
+        table = CanonicalTable(surf) if (folder is not None or ckpt is not None) else None
         writer = None
         if folder is not None and sc.output.fields:
             writer = SurfaceXDMF(folder.path / "fields.xdmf", surf, table)
@@ -439,24 +440,18 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
         else:
             result.outflow_t.append(0.0)
             result.outflow_q.append(np.zeros(stepper.nq))
-        stop = None
-        try:
-            for t_out in times[done:]:
-                stepper.advance(t_out, each_step)
-                h, R, _ = stepper.state
-                result.frames["h"].append(h.copy())
-                result.frames["R"].append(R.copy())
-                if writer is not None:
-                    writer.write(stepper.t, h, R)
-                done += 1
-                if folder is not None:
-                    ckpt_mod.save(folder.path / "checkpoint.h5", sc, stepper, table, result, stepper.t, done, mass0)
-        except Interrupted as exc:
-            stop = exc
-            if folder is not None:
-                ckpt_mod.save(folder.path / "checkpoint.h5", sc, stepper, table, result, exc.t, done, mass0)
-        except SolverError as exc:          # keep the frames so far; the last checkpoint stays good
-            stop = exc
+
+        def at_output(t: float) -> None:
+            h, R, _ = stepper.state
+            result.frames["h"].append(h.copy())
+            result.frames["R"].append(R.copy())
+            if writer is not None:
+                writer.write(t, h, R)
+
+        def save(t: float, done: int) -> None:
+            ckpt_mod.save(folder.path / "checkpoint.h5", sc, stepper, table, result, t, done, mass0)
+
+        stop, done = step_through(stepper, times, done, at_output, save if folder is not None else None)
         bar.done()
         failed = isinstance(stop, SolverError)
         result.times = times[:done]
@@ -484,19 +479,9 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
                 writer.close()
             compat.write_xdmf_mesh_tags(str(folder.path / "table.xdmf"), mesh, tags)   # collective
             io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, surf)
-            target = folder.target
-            if stop is not None and folder.target_exists():
-                target = folder.target.with_name(folder.target.name + (".failed" if failed else ".interrupted"))
-            result.out_dir = folder.commit(target)
-            if restart is not None and stop is None:
-                folder.drop_stale(Path(restart))     # its progress is now in --out
+            result.out_dir = commit(folder, stop, restart)
             folder = None
-        if failed:
-            where = f"; the output so far is in {result.out_dir} (summary.json: complete = false)" \
-                if result.out_dir else ""
-            raise SolverError(f"{stop}{where}")
-        if stop is not None:
-            raise RunInterrupted(stop.signum, stop.t, result)
+        raise_stop(stop, result)
         return result
     finally:
         if folder is not None:

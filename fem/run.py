@@ -1,12 +1,10 @@
 """One run of a scene: build what it needs, step it, compare with the analytic stages, write outputs."""
 from __future__ import annotations
 
-import contextlib
 import logging
-import signal
 import sys
-import threading
 import time
+import types
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -15,9 +13,10 @@ from mpi4py import MPI
 
 from . import analytic, checkpoint, compat, dead_zone, diagnostics, io, meshing, resolution, spacetime
 from .discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
+from .run_path import Progress, StopFlag, commit, raise_stop, step_through, stop_on_signals  # noqa: F401
 from .scene import Scene
 from .errors import RunInterrupted, SceneError, SolverError
-from .stepper import Interrupted, TimeStepper
+from .stepper import TimeStepper
 
 log = logging.getLogger(__name__)
 
@@ -39,37 +38,6 @@ class RunResult:
     spacetime: spacetime.Recorder | None = None      # the rows of spacetime.h5 (with `out`)
 
 
-class Progress:
-    """Progress on stderr from rank 0: a bar on a terminal (every 0.5 s), else a line per 10%."""
-
-    def __init__(self, t_final: float, comm, enabled: bool = True):
-        self.t_final, self.enabled = t_final, enabled and comm.rank == 0
-        self.tty = sys.stderr.isatty()
-        self.last, self.start, self.next_tenth = 0.0, time.perf_counter(), 1
-
-    def __call__(self, t: float) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        f = min(1.0, t / self.t_final)
-        if not self.tty:
-            if f * 10 >= self.next_tenth:
-                self.next_tenth = int(f * 10) + 1
-                sys.stderr.write(f"progress {100 * f:5.1f}%  t = {t:.6g}  {now - self.start:.1f} s\n")
-            return
-        if now - self.last < 0.5:
-            return
-        self.last = now
-        bar = "#" * int(30 * f)
-        sys.stderr.write(f"\r[{bar:<30}] {100 * f:5.1f}%  t = {t:9.3f}  {now - self.start:6.1f} s")
-        sys.stderr.flush()
-
-    def done(self) -> None:
-        if self.enabled and self.tty:
-            sys.stderr.write("\r" + " " * 72 + "\r")
-            sys.stderr.flush()
-
-
 def _vertices_on_rank0(scene, comm):
     """The mesh vertices, built (or read) on rank 0; an error there is raised on every rank."""
     err, x = None, None
@@ -84,37 +52,18 @@ def _vertices_on_rank0(scene, comm):
     return x
 
 
-class StopFlag:
-    """The signal (SIGINT/SIGTERM) that asked the run to stop, if any."""
-
-    signum: int | None = None
-
-
-@contextlib.contextmanager
-def stop_on_signals(flag: StopFlag):
-    """For the whole run, SIGINT and SIGTERM only set the flag (main thread only): the stepper
-    stops after the current step, and a signal after the last step lets the run finish."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def handler(signum, frame):
-        flag.signum = signum
-
-    for sig in previous:
-        signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, h in previous.items():
-            signal.signal(sig, h)
-
-
-def run(scene: Scene, out: str | Path | None = None, overwrite: bool = False,
-        progress: bool = False, comm=MPI.COMM_WORLD, restart: str | Path | None = None) -> RunResult:
+def run(scene, out: str | Path | None = None, overwrite: bool = False,
+        progress: bool = False, comm=MPI.COMM_WORLD, restart: str | Path | None = None):
     """Run a scene; with `out`, write fields.xdmf, spacetime.h5, outflow.csv, summary.json,
-    report.png and a checkpoint there.  With `restart`, continue from that folder's checkpoint."""
+    report.png and a checkpoint there.  With `restart`, continue from that folder's checkpoint.
+    A 2-D scene (fem.heap.SurfaceScene) takes the same path through fem.heap.run; a path is read
+    with fem.load_scene."""
+    from . import heap, load_scene
+
+    if isinstance(scene, (str, bytes)) or hasattr(scene, "__fspath__"):
+        scene = load_scene(scene)
+    if isinstance(scene, heap.SurfaceScene):
+        return heap.run(scene, out=out, overwrite=overwrite, progress=progress, comm=comm, restart=restart)
     t_start = time.perf_counter()
     timer: dict = {}
     cell = scene.open_cell()
@@ -171,31 +120,26 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
                     writer.write({n: f[k] if comm.rank == 0 else None for n, f in result.frames.items()}, times[k])
         if result.spacetime is not None:
             result.spacetime.after_step(float(stepper.ts.getTime()))   # the row at t = 0 (a restart: none)
-        solve, stop = 0.0, None
         solve_at, steps_at = [], []              # per output time of this process (not restored)
-        try:
-            for t in times[done:]:
-                t0 = time.perf_counter()
-                stepper.advance_to(t)
-                solve += time.perf_counter() - t0
-                solve_at.append(solve)
-                steps_at.append(stepper.steps)
-                stepper.state()
-                gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
-                if writer is not None:
-                    writer.write(gathered, t)
-                if comm.rank == 0:
-                    for n, g in gathered.items():
-                        result.frames[n].append(g)
-                done += 1
-                if folder is not None:
-                    checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, t, done)
-        except Interrupted as exc:
-            stop = exc
-            if folder is not None:
-                checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, exc.t, done)
-        except SolverError as exc:      # keep what was written; the last checkpoint stays good
-            stop = exc
+
+        def timing(solve: float) -> None:
+            solve_at.append(solve)
+            steps_at.append(stepper.steps)
+
+        def at_output(t: float) -> None:
+            stepper.state()
+            gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
+            if writer is not None:
+                writer.write(gathered, t)
+            if comm.rank == 0:
+                for n, g in gathered.items():
+                    result.frames[n].append(g)
+
+        def save(t: float, done: int) -> None:
+            checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, t, done)
+
+        stop, done = step_through(stepper, times, done, at_output, save if folder is not None else None, timing)
+        solve = solve_at[-1] if solve_at else 0.0
         bar.done()
         coarse = None
         if checks and stop is None:
@@ -239,19 +183,8 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
         result.summary = comm.bcast(summary, root=0)
         if folder is not None:
             io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, rec, cell)
-            target = folder.target
-            if stop is not None and folder.target_exists():
-                suffix = ".failed" if isinstance(stop, SolverError) else ".interrupted"
-                target = folder.target.with_name(folder.target.name + suffix)
-            result.out_dir = folder.commit(target)
-            if restart is not None and stop is None:
-                folder.drop_stale(Path(restart))     # its progress is now in --out
-        if isinstance(stop, SolverError):
-            where = f"; the output so far is in {result.out_dir} (summary.json: complete = false)" \
-                if result.out_dir else ""
-            raise SolverError(f"{stop}{where}")
-        if stop is not None:
-            raise RunInterrupted(stop.signum, stop.t, result)
+            result.out_dir = commit(folder, stop, restart)
+        raise_stop(stop, result)
         return result
     except BaseException:
         if writer is not None:
@@ -406,3 +339,14 @@ def _summary(scene, cell, events, result, rec, stepper, disc, balance, wall) -> 
     if events is None:
         del out["analytic"]
     return out
+
+
+class _CallableModule(types.ModuleType):
+    """`fem.run(scene)` is this module once it is imported (Python binds a submodule to its package's
+    name): calling it runs the scene, as the package's function does."""
+
+    def __call__(self, scene, **kwargs):
+        return run(scene, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

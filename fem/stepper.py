@@ -11,8 +11,12 @@
   integral is a TS quadrature (exact for the θ family; for other types a
   trapezoid of the per-step values, which the summary says).
 * Δt follows a CFL number against the maximal characteristic speed, reset after
-  every step (a post-step control), and lands exactly on every output time.
+  every step, and lands exactly on every output time.
 * PETSc options (`-ts_type`, `-snes_monitor`, ...) reach the solvers.
+
+The stepping itself is `fem.stepping.Stepper`, which the 2-D tables share; this module gives it the
+open cell's TS set-up and its post-step objects: the dead zone, the subnormal flush, the positivity
+limiter, the CFL control (`CellCFL`) and the records (`CellRecorder`), composed in `OpenCellControl`.
 """
 from __future__ import annotations
 
@@ -24,9 +28,10 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import compat, dead_zone, fused, native, scan
+from . import compat, dead_zone, fused, native, scan, stepping
 from .discretisation import R_FIELD, Discretisation
 from .errors import SolverError
+from .stepping import MAX_STEPS, Interrupted, StepFailure, ssp_coefficient  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +41,6 @@ QUADRATURE_TS = {"theta", "cn", "beuler"}
 # 0; once they become subnormal, every kernel that touches them runs several times slower
 # (stage III of the paper's case: 0.7 ms against 0.3 ms per step at 500 cells).
 SUBNORMAL = np.finfo(float).tiny
-MAX_STEPS = 10**9                # the most steps a run may take (TS's limit)
 
 
 @dataclass
@@ -81,29 +85,6 @@ def _block_inverse_mass(disc: Discretisation) -> PETSc.Mat:
     Minv.assemble()
     M.destroy()
     return Minv
-
-
-def ssp_coefficient() -> float:
-    """SSP coefficient of PETSc's TSSSP as set by the options (fem's default: rks3, 4 stages → 2)."""
-    opts = PETSc.Options()
-    kind = opts.getString("ts_ssp_type", "rks3")
-    stages = opts.getInt("ts_ssp_nstages", 4 if kind == "rks3" else 5)
-    if kind == "rks2":
-        return float(stages - 1)
-    if kind == "rks3":
-        n = int(round(stages ** 0.5))
-        return float(stages - n)
-    if kind == "rk104":
-        return 6.0
-    return 0.0
-
-
-class Interrupted(Exception):
-    """SIGINT or SIGTERM stopped the run after a complete step."""
-
-    def __init__(self, signum: int, t: float):
-        super().__init__(f"signal {signum} at t = {t:.6g}")
-        self.signum, self.t = signum, t
 
 
 class PositivityLimiter:
@@ -227,32 +208,155 @@ class PositivityLimiter:
         return nneg
 
 
-class TimeStepper:
-    """One petsc4py TS for a discretisation, advanced from output time to output time."""
+class CellCFL:
+    """The open cell's step control: Δt = CFL · h_min / v, with v the speed expected at the end of the
+    step, and the guard that rejects a step whose CFL number grew past twice the stability limit."""
+
+    def __init__(self, disc: Discretisation, record: StepRecord):
+        self.disc, self.scheme, self.record = disc, disc.scheme, record
+        self.limit = self.scheme.cfl_limit()
+        self.R_rate = 0.0                        # largest ∂R/∂t seen in the stages of a step
+
+    def dt(self, R_top: float, rate: float, v_top: float | None = None) -> float:
+        """R may grow by r Δt during the step, r = max(η v_uh, the largest ∂R/∂t of the last step's
+        stages) (one fixed-point iteration of the predictor)."""
+        c = self.scheme.cfl * self.disc.h_min
+        rate = max(self.disc.growth_rate, rate)
+        self.R_rate = 0.0
+        dt = c / (self.disc.speed_bound(R_top) if v_top is None else v_top)
+        return c / self.disc.speed_bound(R_top, dR=rate * dt)
+
+    def check(self, step: stepping.Step, R_top: float) -> float:
+        """The CFL number of the step just taken (StepFailure past twice the limit); v(max R)."""
+        v_top = self.disc.speed_bound(R_top)
+        cfl = step.dt * v_top / self.disc.h_min
+        limit = self.limit
+        if limit is not None and cfl > 2.0 * limit:
+            raise StepFailure(f"explicit CFL {cfl:.3g} at step {step.number}, t = {step.t:.6g}, dt = {step.dt:.3g} "
+                              f"is more than twice the stability limit {limit:.3g} of {self.scheme.label} "
+                              f"{self.scheme.ts}: R grew faster than the step could follow (a stiff exchange or "
+                              f"an unresolved boundary layer); refine the mesh or use an implicit ts")
+        if limit is not None and cfl > limit and self.record.cfl_max <= limit:
+            log.warning("explicit CFL %.3g exceeded the stability limit %.3g of %s at step %d, t = %.6g "
+                        "(R grew faster than predicted); the next steps are cut to CFL %.3g",
+                        cfl, limit, self.scheme.label, step.number, step.t, self.scheme.cfl)
+        self.record.cfl_max = max(self.record.cfl_max, cfl)
+        return v_top
+
+
+class CellRecorder:
+    """The per-step records of the open cell: the outflow Q(R(0)), ∫R dx, Δt and the extremes of R."""
+
+    def __init__(self, disc: Discretisation):
+        self.disc, self.comm = disc, disc.mesh.comm
+        self.record = StepRecord()
+        VR, to_W = disc.sub[R_FIELD]
+        self.R_x = compat.dof_x(VR)[to_W < disc.n_owned]       # x of each owned R dof, as disc.R_dofs
+        self.scan = scan.StateScan(disc.R_dofs, disc.weights[disc.R_dofs], SUBNORMAL)
+
+    def _reduce(self, values, op=MPI.MAX):
+        if self.comm.size == 1:
+            return values
+        values = np.asarray(values, dtype=float)
+        out = np.empty_like(values)
+        self.comm.Allreduce(values, out, op=op)
+        return out
+
+    def extremes(self, a: np.ndarray) -> tuple[float, float]:
+        """(max R, min R) over all ranks."""
+        R = self.disc.R_values(a)
+        local = np.array([R.max(), -R.min()]) if R.size else np.array([-np.inf, -np.inf])
+        top, neg_bottom = self._reduce(local)
+        return float(top), float(-neg_bottom)
+
+    def observe(self, t: float, a: np.ndarray, R_top: float, R_bottom: float, scanned=None) -> None:
+        """Record a step: scanned = (index of max R in R_dofs, Σ wⱼRⱼ) of `a`, if known."""
+        rec = self.record
+        if scanned is None:
+            _, _, where, _, R_local = self.scan(a)
+        else:
+            where, R_local = scanned
+        q, R_integral = self._reduce((self.disc.outflow_rate_local(a), R_local), MPI.SUM)
+        rec.t.append(t)
+        rec.Q0.append(float(q))
+        rec.R_integral.append(float(R_integral))
+        if R_top > rec.R_max:
+            local = self.R_x[where] if where >= 0 and a[self.disc.R_dofs[where]] == R_top else -np.inf
+            rec.R_max, rec.t_R_max = R_top, t
+            rec.x_R_max = float(self._reduce((local,))[0])
+        rec.R_min = min(rec.R_min, R_bottom)
+
+
+class OpenCellControl(stepping.StepControl):
+    """The open cell's post-step objects, in their order: the dead zone (R ≡ 0 above the exact edge),
+    the subnormal flush and scan, then the positivity limiter, the CFL guard, the records and Δt.
+    (They are bound once: this runs after every step.)"""
+
+    def __init__(self, st: "TimeStepper"):
+        self.st, self.n, self.explicit = st, st.n, st.scheme.explicit
+        self.native, self.dead_zone, self.limiter = st.native, st.dead_zone, st.limiter
+        self.cfl, self.recorder, self.record = st.cfl, st.recorder, st.recorder.record
+        self.state_scan = st.recorder.scan
+        self._scanned = None
+
+    def scan(self, step: stepping.Step) -> tuple[bool, tuple]:
+        a = step.state
+        cfl = self.cfl
+        if self.native is not None:
+            cfl.R_rate = max(cfl.R_rate, self.native.take_rate())
+        dz = self.dead_zone
+        if dz is not None:                       # R ≡ 0 above the exact edge (collective)
+            st = self.st
+            self.state_scan.flush(a[: self.n])
+            gone = dz.apply(a, step.t, every_step=not self.explicit)
+            if dz.changed and not self.explicit:
+                step.ts.restartStep()            # the state changed: no stale u̇ or history
+            if gone and self.explicit:
+                if st.owns_outflow:
+                    a[self.n] += gone
+            elif gone and st.quadrature:
+                st.outflow_offset += gone
+            scanned = self.state_scan(a)
+        else:                                    # without a dead zone, the flush and the scan are one call
+            scanned = self.state_scan.flush_and_scan(a, self.n)
+        finite, R_top, where, R_bottom, R_local = scanned
+        self._scanned = (where, R_local)
+        return finite, (R_top, -R_bottom, cfl.R_rate)
+
+    def after_step(self, step: stepping.Step, maxima) -> float:
+        R_top, neg_bottom, rate = maxima
+        R_bottom = -neg_bottom
+        own = step.state[: self.n]
+        scanned = self._scanned
+        # DG-P0/P1 are non-negative iff their nodal values are, and the CG device only looks at
+        # nodal values; DG-P2 may dip between nodes (may_be_negative tests a bound)
+        limiter = self.limiter
+        if limiter is not None and limiter.may_be_negative(own, R_bottom):
+            limited = limiter.apply(own)
+            self.record.limited_cells += limited
+            if limited:
+                R_top, R_bottom = self.recorder.extremes(own)
+                scanned = None
+        v_top = self.cfl.check(step, R_top)
+        self.record.dt.append(step.dt)
+        self.recorder.observe(step.t, own, R_top, R_bottom, scanned)
+        return self.cfl.dt(R_top, rate, v_top)
+
+
+class TimeStepper(stepping.Stepper):
+    """The open cell's TS (explicit DG or implicit) on `fem.stepping.Stepper`, advanced from output
+    time to output time."""
 
     def __init__(self, disc: Discretisation, progress=None, stop_flag=None):
+        super().__init__(disc.mesh.comm, progress, stop_flag)
         self.disc = disc
         self.scheme = disc.scheme
-        self.comm = disc.mesh.comm
-        self.record = StepRecord()
-        self.progress = progress
+        self.recorder = CellRecorder(disc)
+        self.cfl = CellCFL(disc, self.recorder.record)
         self.limiter = PositivityLimiter(disc) if self.scheme.limiter else None
-        self.failure: str | None = None
-        self.stop_flag = stop_flag               # .signum is set by a signal handler
         self.outflow_offset = 0.0                # outflow before a restart (TS quadrature)
-        self.R_rate = 0.0                        # largest ∂R/∂t seen in the stages of a step
-        self.t_prev = 0.0
-        self._solved = False
-        self.interrupted: int | None = None      # the signal that stopped the run
-        self.t_end_goal = 0.0
         self.n = disc.n_owned
-        VR, to_W = disc.sub[R_FIELD]
-        self.R_x = compat.dof_x(VR)[to_W < self.n]          # x of each owned R dof, as disc.R_dofs
         self.native = None
-        self.cfl_limit = self.scheme.cfl_limit()
-        self.scan = scan.StateScan(disc.R_dofs, disc.weights[disc.R_dofs], SUBNORMAL)
-        self.ts = PETSc.TS().create(comm=self.comm)
-        self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         if self.scheme.explicit:
             self._setup_explicit()
         else:
@@ -260,15 +364,8 @@ class TimeStepper:
         self.dead_zone = None
         if self.scheme.dead_zone and self.scheme.family == "dg" and dead_zone.applies(disc.cell.model, disc.R_in):
             self.dead_zone = dead_zone.DeadZone(disc, self.X.getArray(readonly=True)[: self.n])
-        self.ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
-        self.ts.setMaxSteps(MAX_STEPS)
-        self.ts.setTime(0.0)
-        self.ts.setPostStep(self._post_step)
-        try:
-            self.ts.setFromOptions()
-        except PETSc.Error as exc:
-            raise SolverError(f"the PETSc options were not accepted (PETSc error {exc.ierr}); "
-                              "check -ts_type, -ts_ssp_type, -snes_type, ...") from None
+        self.start(OpenCellControl(self), stepping.FiniteGuard(
+            {"h_tilde": disc.h_dofs, "R": disc.R_dofs}, self.comm))
         chosen = self.ts.getType()
         if (chosen in ("ssp", "euler", "rk")) != self.scheme.explicit:
             raise SolverError(f"PETSc option -ts_type {chosen} does not match the scene's scheme.ts = "
@@ -284,10 +381,19 @@ class TimeStepper:
                                   f"CFL {self.scheme.cfl} exceeds its stability limit {limit:.4g} with "
                                   f"DG-P{self.scheme.degree}")
         a = self.X.getArray(readonly=True)[: self.n]
-        R_top, R_bottom = self._R_extremes(a)
-        self.dt_cfl = self._cfl_dt(R_top, 0.0)
-        self.ts.setTimeStep(self.dt_cfl)
-        self._observe(0.0, a, R_top, R_bottom)
+        R_top, R_bottom = self.recorder.extremes(a)
+        self.dt_next = self.cfl.dt(R_top, 0.0)
+        self.ts.setTimeStep(self.dt_next)
+        self.recorder.observe(0.0, a, R_top, R_bottom)
+
+    @property
+    def record(self) -> StepRecord:
+        return self.recorder.record
+
+    @property
+    def dt_cfl(self) -> float:
+        """The step the CFL control chose for the next step (saved in checkpoints)."""
+        return self.dt_next
 
     # -- set-up -------------------------------------------------------------------
     def _setup_explicit(self) -> None:
@@ -310,11 +416,7 @@ class TimeStepper:
         self.F = self.X.duplicate()
         self.ts.setType(self.scheme.ts)
         if self.scheme.ts == "ssp":
-            opts = PETSc.Options()
-            if not opts.hasName("ts_ssp_type"):
-                opts.setValue("ts_ssp_type", "rks3")
-            if not opts.hasName("ts_ssp_nstages"):
-                opts.setValue("ts_ssp_nstages", 4)
+            stepping.ssp_defaults()
         if self.fused and self.comm.size == 1:    # TS calls the compiled stage itself (fem.native)
             self.native = native.NativeRHS(self.fused, self.ts, self.F, self.X.getLocalSize())
         else:
@@ -365,7 +467,7 @@ class TimeStepper:
         f[: self.n] = rates
         R_rates = self.disc.R_values(rates)
         if R_rates.size:
-            self.R_rate = max(self.R_rate, float(R_rates.max()))
+            self.cfl.R_rate = max(self.cfl.R_rate, float(R_rates.max()))
         if self.owns_outflow:
             f[self.n] = self.disc.outflow_rate_local(a)
 
@@ -377,8 +479,8 @@ class TimeStepper:
             compat.scatter_forward(self.disc.u)
             a = u
         rate = self.fused(a, F.getArray())
-        if rate > self.R_rate:
-            self.R_rate = rate
+        if rate > self.cfl.R_rate:
+            self.cfl.R_rate = rate
 
     def _ifunction(self, ts, t, X, Xdot, F) -> None:
         self._load(X, self.disc.u)
@@ -402,120 +504,6 @@ class TimeStepper:
         if self.comm.rank == 0:
             F.getArray()[0] = q
 
-    # -- post-step control ------------------------------------------------------------
-    def _reduce(self, values, op=MPI.MAX):
-        """Element-wise reduction of a sequence of numbers over the ranks (one message; on one
-        rank the values themselves, without building an array: this runs after every step)."""
-        if self.comm.size == 1:
-            return values
-        values = np.asarray(values, dtype=float)
-        out = np.empty_like(values)
-        self.comm.Allreduce(values, out, op=op)
-        return out
-
-    def _R_extremes(self, a: np.ndarray) -> tuple[float, float]:
-        """(max R, min R) over all ranks."""
-        R = self.disc.R_values(a)
-        local = np.array([R.max(), -R.min()]) if R.size else np.array([-np.inf, -np.inf])
-        top, neg_bottom = self._reduce(local)
-        return float(top), float(-neg_bottom)
-
-    def _cfl_dt(self, R_top: float, rate: float, v_top: float | None = None) -> float:
-        """Δt = CFL · h_min / v, with v the speed expected at the end of the step: R may grow by
-        r Δt during it, r = max(η v_uh, the largest ∂R/∂t of the last step's stages)
-        (one fixed-point iteration of the predictor)."""
-        c = self.scheme.cfl * self.disc.h_min
-        rate = max(self.disc.growth_rate, rate)
-        self.R_rate = 0.0
-        dt = c / (self.disc.speed_bound(R_top) if v_top is None else v_top)
-        return c / self.disc.speed_bound(R_top, dR=rate * dt)
-
-    def _observe(self, t: float, a: np.ndarray, R_top: float, R_bottom: float, scanned=None) -> None:
-        """Record a step: scanned = (index of max R in R_dofs, Σ wⱼRⱼ) of `a`, if known."""
-        rec = self.record
-        if scanned is None:
-            _, _, where, _, R_local = self.scan(a)
-        else:
-            where, R_local = scanned
-        q, R_integral = self._reduce((self.disc.outflow_rate_local(a), R_local), MPI.SUM)
-        rec.t.append(t)
-        rec.Q0.append(float(q))
-        rec.R_integral.append(float(R_integral))
-        if R_top > rec.R_max:
-            local = self.R_x[where] if where >= 0 and a[self.disc.R_dofs[where]] == R_top else -np.inf
-            rec.R_max, rec.t_R_max = R_top, t
-            rec.x_R_max = float(self._reduce((local,))[0])
-        rec.R_min = min(rec.R_min, R_bottom)
-
-    def _post_step(self, ts) -> None:
-        X = ts.getSolution()
-        a = X.getArray()
-        own = a[: self.n]
-        t = ts.getTime()
-        dt = t - self.t_prev                     # the step just taken (getTimeStep is the next one)
-        self.t_prev = t
-        if self.native is not None:
-            self.R_rate = max(self.R_rate, self.native.take_rate())
-        if self.dead_zone is not None:          # R ≡ 0 above the exact edge (collective)
-            self.scan.flush(own)
-            gone = self.dead_zone.apply(a, t, every_step=not self.scheme.explicit)
-            if self.dead_zone.changed and not self.scheme.explicit:
-                ts.restartStep()                 # the state changed: no stale u̇ or history
-            if gone and self.scheme.explicit:
-                if self.owns_outflow:
-                    a[self.n] += gone
-            elif gone and self.quadrature:
-                self.outflow_offset += gone
-        # (without a dead zone, the flush and the scan are one call)
-        scanned = self.scan(a) if self.dead_zone is not None else self.scan.flush_and_scan(a, self.n)
-        finite, R_top, where, R_bottom, R_local = scanned
-        signum = float((self.stop_flag.signum if self.stop_flag else None) or 0)
-        signum, nonfinite, R_top, neg_bottom, rate = self._reduce(
-            (signum, 0.0 if finite else 1.0, R_top, -R_bottom, self.R_rate))
-        R_bottom = -neg_bottom
-        if signum:
-            self.interrupted = int(signum)
-            ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
-        if nonfinite:
-            bad = [name for name, idx in (("h_tilde", self.disc.h_dofs), ("R", self.disc.R_dofs))
-                   if not np.all(np.isfinite(a[idx]))]
-            bad = sorted(set(sum(self.comm.allgather(bad), [])))
-            self.failure = (f"non-finite value in field {', '.join(bad)} at step "
-                            f"{ts.getStepNumber()}, t = {t:.6g}, dt = {dt:.3g}")
-            ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
-            return
-        # DG-P0/P1 are non-negative iff their nodal values are, and the CG device only looks at
-        # nodal values; DG-P2 may dip between nodes (may_be_negative tests a bound)
-        scanned = (where, R_local)
-        if self.limiter is not None and self.limiter.may_be_negative(own, R_bottom):
-            limited = self.limiter.apply(own)
-            self.record.limited_cells += limited
-            if limited:
-                R_top, R_bottom = self._R_extremes(own)
-                scanned = None
-        v_top = self.disc.speed_bound(R_top)
-        cfl = dt * v_top / self.disc.h_min
-        limit = self.cfl_limit
-        if limit is not None and cfl > 2.0 * limit:
-            self.failure = (f"explicit CFL {cfl:.3g} at step {ts.getStepNumber()}, t = {t:.6g}, dt = {dt:.3g} is more "
-                            f"than twice the stability limit {limit:.3g} of {self.scheme.label} {self.scheme.ts}: "
-                            f"R grew faster than the step could follow (a stiff exchange or an unresolved "
-                            f"boundary layer); refine the mesh or use an implicit ts")
-            ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
-            return
-        if limit is not None and cfl > limit and self.record.cfl_max <= limit:
-            log.warning("explicit CFL %.3g exceeded the stability limit %.3g of %s at step %d, t = %.6g "
-                        "(R grew faster than predicted); the next steps are cut to CFL %.3g",
-                        cfl, limit, self.scheme.label, ts.getStepNumber(), t, self.scheme.cfl)
-        self.record.cfl_max = max(self.record.cfl_max, cfl)
-        self.record.dt.append(dt)
-        self._observe(t, own, R_top, R_bottom, scanned)
-        self.dt_cfl = self._cfl_dt(R_top, rate, v_top)
-        remaining = ts.getMaxTime() - t
-        ts.setTimeStep(min(self.dt_cfl, remaining) if remaining > 0 else self.dt_cfl)
-        if self.progress is not None:
-            self.progress(t)
-
     # -- checkpoints and interrupts ---------------------------------------------------
     def device_counters(self) -> dict:
         """What the positivity limiter and the dead zone did (kept through restarts)."""
@@ -534,10 +522,7 @@ class TimeStepper:
             x[self.n] = outflow
         elif not self.scheme.explicit and self.quadrature:
             self.outflow_offset = outflow        # a fresh TS quadrature starts from 0
-        self.ts.setTime(t)
-        self.t_prev = t
-        self.ts.setStepNumber(step)
-        self.dt_cfl = dt_cfl
+        self.resume_at(t, step, dt_cfl)
         for k, v in record_lists.items():
             setattr(self.record, k, list(map(float, v)))
         for k, v in record_scalars.items():
@@ -549,54 +534,11 @@ class TimeStepper:
             self.dead_zone.restart_at(t)
             self.dead_zone.restore(counters)
 
-    # -- driving ---------------------------------------------------------------------
-    def advance_to(self, t_goal: float) -> None:
-        """Integrate to exactly t_goal (≥ the current time)."""
-        if t_goal <= self.ts.getTime():
-            return
-        self.ts.setMaxTime(t_goal)
-        self.ts.setTimeStep(min(self.dt_cfl, t_goal - self.ts.getTime()))
-        self.ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
-        try:
-            self.ts.solve(self.X)
-            self._solved = True
-            failed = None
-        except PETSc.Error as exc:
-            failed = exc.ierr
-        if self.failure:
-            raise SolverError(self.failure)
-        if self.interrupted:
-            raise Interrupted(self.interrupted, self.ts.getTime())
-        reason = self.ts.getConvergedReason()
-        if failed is not None or reason < 0:
-            raise SolverError(self._diagnose(reason, failed))
-        if not math.isclose(self.ts.getTime(), t_goal, rel_tol=1e-12, abs_tol=1e-12):
-            raise SolverError(f"TS stopped at t = {self.ts.getTime()} before t = {t_goal}")
-
-    def _diagnose(self, reason: int, ierr: int | None) -> str:
-        """Which PETSc reason stopped the run, never 'success'."""
-        names = {v: k for k, v in vars(PETSc.TS.ConvergedReason).items() if isinstance(v, int)}
-        msg = f"time stepping failed at t = {self.ts.getTime():.6g}, step {self.ts.getStepNumber()}, " \
-              f"dt = {self.ts.getTimeStep():.3g}: TS reason {names.get(reason, reason)}"
-        if not self.scheme.explicit:
-            snes = self.ts.getSNES()
-            snames = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items() if isinstance(v, int)}
-            kname = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
-            sr, kr = snes.getConvergedReason(), snes.getKSP().getConvergedReason()
-            msg += f", SNES reason {snames.get(sr, sr)} after {snes.getIterationNumber()} iterations"
-            msg += f", KSP reason {kname.get(kr, kr)}"
-        if ierr is not None:
-            msg += f" (PETSc error code {ierr})"
-        return msg
-
+    # -- outputs -------------------------------------------------------------------
     def state(self) -> np.ndarray:
         """The owned dof values (h̃ and R), written back into the dolfinx function."""
         a = self._load(self.X, self.disc.u)
         return a[: self.n].copy()
-
-    @property
-    def steps(self) -> int:
-        return self.ts.getStepNumber()
 
     def outflow_integral(self) -> float:
         """∫₀ᵗ Q(R(0,s)) ds, integrated consistently with the time scheme where possible."""

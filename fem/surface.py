@@ -480,9 +480,12 @@ class Surface:
                     outflow[k] = value
 
     def stable_dt(self, R: np.ndarray) -> float:
-        """The forward-Euler bound of both monotone parts (transport, exchange, deposition)."""
+        """The forward-Euler bound of both monotone parts (transport, exchange, deposition; collective)."""
+        return self.stable_dt_at(self.comm.allreduce(max(float(np.max(R, initial=0.0)), 0.0), op=MPI.MAX))
+
+    def stable_dt_at(self, Rmax: float) -> float:
+        """The forward-Euler bound when the largest R on the table is Rmax."""
         m = self.smodel.model
-        Rmax = self.comm.allreduce(max(float(np.max(R, initial=0.0)), 0.0), op=MPI.MAX)
         v = float(m.speed(Rmax))
         E = m.exchange.max_rate()
         transport = 1.0 / (v / self.area_over_perimeter + E * self.smodel.theta_n / self.d_deposit)

@@ -111,7 +111,7 @@ def _exact_start(res) -> dict:
     sc, surf = res.scene, res.surface
     h0, R0 = exact2d.poured_exact_state(surf, sc, source_radius=4.0)
     st = heap.SurfaceStepper(surf, h0, R0, sc.scheme.cfl)
-    st.advance(sc.table.size[0])
+    st.advance_to(sc.table.size[0])
     h, R, _ = st.state
     h_eq, R_eq = res.frames["h"][-1], surf.cell_means(res.frames["R"][-1])
     d_h = [exact2d.rel_l1(surf.lumped, x, h_eq) for x in (h0, h)]

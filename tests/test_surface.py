@@ -175,7 +175,7 @@ def test_exact_equilibrium_moves_once_by_the_discretisation_error(poured):
     from fem import heap
 
     st = heap.SurfaceStepper(surf, h0, R0, sc.scheme.cfl)
-    st.advance(20.0)
+    st.advance_to(20.0)
     h, R, _ = st.state
     h_eq, R_eq = poured.frames["h"][-1], surf.cell_means(poured.frames["R"][-1])
     start_h = exact2d.rel_l1(surf.lumped, h0, h_eq)

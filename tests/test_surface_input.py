@@ -122,3 +122,23 @@ def test_a_zero_area_cell(tmp_path):
     scene = GOOD.replace('shape = "disc"\nsize = [20.0]\ncell_size = 4.0', f'file = "{path}"')
     p, out = _fem(tmp_path, scene)
     _one_error_line(p, out, "zero area")
+
+
+def test_a_petsc_method_that_a_table_cannot_use(tmp_path):
+    """The 2-D stepper is explicit SSP Runge–Kutta: an implicit -ts_type is refused, not ignored."""
+    p, out = _fem(tmp_path, GOOD, "-ts_type", "cn")
+    _one_error_line(p, out, "-ts_type cn")
+
+
+def test_the_ssp_method_of_the_petsc_options_sets_the_step(tmp_path):
+    """-ts_ssp_type reaches the 2-D stepper, and Δt follows its SSP coefficient: rks2 with 2 stages
+    (coefficient 1) takes twice the steps of fem's default rks3 with 4 stages (coefficient 2), to
+    within the last step cut to the output time."""
+    import json
+
+    steps = []
+    for extra in ((), ("-ts_ssp_type", "rks2", "-ts_ssp_nstages", "2")):
+        p, out = _fem(tmp_path, GOOD.replace("times = [1.0]", "times = [8.0]"), "--overwrite", *extra)
+        assert p.returncode == 0, p.stderr
+        steps.append(json.loads((out / "summary.json").read_text())["steps"])
+    assert steps[0] >= 10 and abs(steps[1] - 2 * steps[0]) <= 2, steps

@@ -215,12 +215,12 @@ def test_a_solver_failure_keeps_the_frames_and_the_last_checkpoint(tmp_path, mon
     monkeypatch.setattr(Surface, "rates", broken)
     sc = heap.load(_scene(tmp_path, LONG))
     (tmp_path / "out").mkdir()
-    with pytest.raises(SolverError, match="not finite") as err:
+    with pytest.raises(SolverError, match=r"non-finite value in field R(, h)? at step") as err:
         heap.run(sc, out=tmp_path / "out", overwrite=True)
     failed = tmp_path / "out.failed"
     assert str(failed) in str(err.value)
     s = summary(failed)
-    assert s["complete"] is False and "not finite" in s["failure"] and s["times"] == [2.0]
+    assert s["complete"] is False and "non-finite value in field R" in s["failure"] and s["times"] == [2.0]
     with h5py.File(failed / "checkpoint.h5", "r") as h5:
         assert h5.attrs["t"] == 2.0 and h5.attrs["frames"] == 1
     with h5py.File(failed / "fields.h5", "r") as h5:

@@ -294,12 +294,10 @@ class _Segment(stepping.Stepper):
         native.set_ssp(self.ts, *run.ssp)
         self.rhs = native.NativeRHS(self.stage, self.ts, self.F, self.n + 1)
         self.growth = run.cell.eta * run.cell.model.exchange.max_rate()
+        # the SSP method was read from the options once (AdaptiveRun); no TSSetFromOptions per mesh
         self.start(_MeshControl(self), stepping.FiniteGuard(
             {name: (np.arange(self.cells)[:, None] * run.m + cols[None, :]).ravel()
-             for name, cols in run.cols.items()}, self.comm))
-        if self.ts.getType() != "ssp":
-            raise SceneError(f"PETSc option -ts_type {self.ts.getType()} is not available on adaptive meshes: "
-                             "they step with explicit SSP Runge–Kutta (-ts_ssp_type, -ts_ssp_nstages)")
+             for name, cols in run.cols.items()}, self.comm), from_options=False)
         _scan(self.X.getArray(), self.n, run.m, run.cols["R"], SUBNORMAL, self.near)
         dt = run._dt(self.h, self.near, 0.0)
         self.resume_at(t, steps, run._dt(self.h, self.near, self.growth * dt))    # the first step on this mesh
@@ -313,6 +311,7 @@ class _Segment(stepping.Stepper):
     def close(self) -> None:
         self.ts.destroy()
         self.X.destroy()
+        self.F.destroy()
 
 
 class _MeshControl(stepping.StepControl):

@@ -10,7 +10,7 @@ A run of either dimension is
                                                    failure keeps the last good checkpoint
         the summary
         out_dir = commit(folder, stop, restart)    "name.failed"/"name.interrupted" beside old results
-        raise_stop(stop, result, out_dir)          SolverError or RunInterrupted after the outputs
+        raise_stop(stop, result)                   SolverError or RunInterrupted after the outputs
 
 What differs between the dimensions is the problem, its frames and its summary.
 """

@@ -255,12 +255,7 @@ class CellRecorder:
         self.scan = scan.StateScan(disc.R_dofs, disc.weights[disc.R_dofs], SUBNORMAL)
 
     def _reduce(self, values, op=MPI.MAX):
-        if self.comm.size == 1:
-            return values
-        values = np.asarray(values, dtype=float)
-        out = np.empty_like(values)
-        self.comm.Allreduce(values, out, op=op)
-        return out
+        return stepping.reduce(self.comm, values, op)
 
     def extremes(self, a: np.ndarray) -> tuple[float, float]:
         """(max R, min R) over all ranks."""

@@ -5,15 +5,16 @@ What they share lives here; what differs is one `StepControl` object that the st
 every step, the way PETSc keeps its monitors and adaptors apart from the integrator:
 
     after each step  ──►  control.scan(step)        the state's own devices, then its local extremes
-                     ──►  one reduction             (signal, non-finite flag, the control's maxima)
-                     ──►  SignalStop                 stop after this complete step (never on the step
-                                                     that reaches an output time: its frame first)
+                     ──►  one reduction             (the signal, the non-finite flag, the control's maxima)
+                     ──►  the signal                 stop after this complete step (on the step that
+                                                     reaches an output time: after its frame and
+                                                     checkpoint, before the next step)
                      ──►  FiniteGuard                a non-finite state fails with the fields' names
                      ──►  control.after_step(...)    positivity, the CFL guard and records; returns Δt
                      ──►  Δt cut to land on the output time, then Progress
 
-The step is accepted or rejected as a whole: a control raises `StepFailure` with a message, and the
-run stops with that message as a `SolverError`.
+The step is accepted or rejected as a whole: `after_step` raises `StepFailure` with a message, and
+the run stops with that message as a `SolverError`.
 """
 from __future__ import annotations
 
@@ -63,19 +64,9 @@ class Step:
         return self.t >= self.goal or math.isclose(self.t, self.goal, rel_tol=1e-12, abs_tol=1e-12)
 
 
-class SignalStop:
-    """The signal that asked the run to stop (fem.run_path.StopFlag), seen by every rank after the
-    same step: the value folded into the stepper's one reduction."""
-
-    def __init__(self, flag=None):
-        self.flag = flag
-
-    def local(self) -> float:
-        return float((self.flag.signum if self.flag is not None else None) or 0)
-
-
 class FiniteGuard:
-    """Names the fields that hold a non-finite value (collective; called only when one does)."""
+    """Names the fields that hold a non-finite value (collective; called on every rank when the
+    reduced flag says one does)."""
 
     def __init__(self, fields: dict, comm):
         self.fields, self.comm = fields, comm          # name → the indices of its owned entries
@@ -84,74 +75,73 @@ class FiniteGuard:
         a = step.state
         bad = [name for name, idx in self.fields.items() if not np.all(np.isfinite(a[idx]))]
         bad = sorted(set(sum(self.comm.allgather(bad), [])))
-        return (f"non-finite value in field {', '.join(bad)} at step {step.number}, t = {step.t:.6g}, "
-                f"dt = {step.dt:.3g}")
+        return (f"non-finite value in field {', '.join(bad) or 'state (a sum overflowed)'} at step "
+                f"{step.number}, t = {step.t:.6g}, dt = {step.dt:.3g}")
 
 
 class StepControl:
-    """What a problem gives the stepper (fem.stepper.OpenCellControl, fem.heap.TableControl)."""
+    """What a problem gives the stepper (fem.stepper.OpenCellControl, fem.heap.TableControl,
+    fem.adaptive._MeshControl)."""
 
     def scan(self, step: Step) -> tuple[bool, tuple]:
         """Apply the state's devices (they may change it), then return (all owned entries finite,
-        the local values whose maxima over the ranks `after_step` needs)."""
+        the local values whose maxima over the ranks `after_step` needs; the same number on every
+        rank).  It must not raise: the other ranks would wait in the reduction."""
         raise NotImplementedError
 
-    def after_step(self, step: Step, maxima: tuple) -> float:
-        """Positivity, guards and records of an accepted step; the next Δt (StepFailure rejects)."""
+    def after_step(self, step: Step, maxima) -> float:
+        """Positivity, guards and records of an accepted step; the next Δt.  StepFailure rejects the
+        step, raised only on reduced values (so on every rank at once)."""
         raise NotImplementedError
 
 
-def reduce_max(comm, values):
-    """Element-wise maximum of a sequence of numbers over the ranks (one message; on one rank the
+def reduce(comm, values, op=MPI.MAX):
+    """Element-wise reduction of a sequence of numbers over the ranks (one message; on one rank the
     values themselves, without building an array: this runs after every step)."""
     if comm.size == 1:
         return values
     values = np.asarray(values, dtype=float)
     out = np.empty_like(values)
-    comm.Allreduce(values, out, op=MPI.MAX)
+    comm.Allreduce(values, out, op=op)
     return out
 
 
 class Stepper:
     """A petsc4py TS and its post-step objects; `advance_to` lands exactly on each output time.
 
-    Subclasses set up the TS (its type and right-hand side) and the state vector `X`, then call
-    `start(control, guard, first_dt)`."""
+    Subclasses set up the TS (its type and right-hand side) and the state vector `X`, call
+    `start(control, guard)`, and set `dt_next`, the first step."""
 
     def __init__(self, comm, progress=None, stop_flag=None):
         self.comm = comm
         self.serial = comm.size == 1
         self.progress = progress
-        self.signal = SignalStop(stop_flag)
+        self.stop_flag = stop_flag               # .signum is set by a signal handler (fem.run_path)
         self.failure: str | None = None
         self.interrupted: int | None = None      # the signal that stopped the run
+        self.pending_signal = 0                  # a signal seen on the step that reached an output time
         self.t_prev = 0.0
         self.dt_next = 0.0
         self._solved = False
         self.ts = PETSc.TS().create(comm=comm)
         self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
 
-    @property
-    def stop_flag(self):
-        return self.signal.flag
-
-    @stop_flag.setter
-    def stop_flag(self, flag) -> None:
-        self.signal.flag = flag
-
-    def start(self, control: StepControl, guard: FiniteGuard) -> None:
-        """Finish the TS set-up: the PETSc options, then the post-step objects."""
+    def start(self, control: StepControl, guard: FiniteGuard, from_options: bool = True) -> None:
+        """Finish the TS set-up: the PETSc options (unless the caller has read them already), then
+        the post-step objects."""
         self.control, self.guard = control, guard
         self._step = Step(0.0, 0.0, 0.0, np.empty(0), self.ts)
         self.ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
         self.ts.setMaxSteps(MAX_STEPS)
         self.ts.setTime(0.0)
         self.ts.setPostStep(self._post_step)
-        try:
-            self.ts.setFromOptions()
-        except PETSc.Error as exc:
-            raise SolverError(f"the PETSc options were not accepted (PETSc error {exc.ierr}); "
-                              "check -ts_type, -ts_ssp_type, -snes_type, ...") from None
+        if from_options:
+            try:
+                self.ts.setFromOptions()
+            except PETSc.Error as exc:
+                raise SolverError(f"the PETSc options were not accepted (PETSc error {exc.ierr}); "
+                                  "check -ts_type, -ts_ssp_type, -snes_type, ...") from None
+        self.max_steps = self.ts.getMaxSteps()   # MAX_STEPS, or -ts_max_steps: the whole run's cap
 
     # -- the post-step chain -------------------------------------------------------------------
     def _post_step(self, ts) -> None:
@@ -162,16 +152,19 @@ class Stepper:
         self.t_prev = t
         try:
             finite, maxima = self.control.scan(step)
-            flag = self.signal.flag
+            flag = self.stop_flag
             signum = float(flag.signum or 0) if flag is not None else 0.0
             if self.serial:
                 nonfinite = not finite
             else:                                # one message for all of them
-                reduced = reduce_max(self.comm, (signum, 0.0 if finite else 1.0, *maxima))
+                reduced = reduce(self.comm, (signum, 0.0 if finite else 1.0, *maxima))
                 signum, nonfinite, maxima = reduced[0], reduced[1], reduced[2:]
-            if signum and not step.reaches_goal:
-                self.interrupted = int(signum)
-                ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
+            if signum:
+                if step.reaches_goal:                # its frame and checkpoint first
+                    self.pending_signal = int(signum)
+                else:
+                    self.interrupted = int(signum)
+                    ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
             if nonfinite:
                 raise StepFailure(self.guard.message(step))
             self.dt_next = self.control.after_step(step, maxima)
@@ -190,8 +183,9 @@ class Stepper:
         the result says whether t_goal was reached)."""
         if t_goal <= self.ts.getTime():
             return True
+        self._pending_signal()
         self.ts.setMaxTime(t_goal)
-        self.ts.setMaxSteps(MAX_STEPS if max_steps is None else self.steps + max_steps)
+        self.ts.setMaxSteps(self.max_steps if max_steps is None else min(self.max_steps, self.steps + max_steps))
         self.ts.setTimeStep(min(self.dt_next, t_goal - self.ts.getTime()))
         self.ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
         try:
@@ -208,9 +202,20 @@ class Stepper:
         if failed is not None or reason < 0:
             raise SolverError(self._diagnose(reason, failed))
         reached = math.isclose(self.ts.getTime(), t_goal, rel_tol=1e-12, abs_tol=1e-12)
+        if reached and self.ts.getTime() != t_goal:
+            self.ts.setTime(t_goal)              # exactly the output time, as a restart from it has
+            self.t_prev = t_goal
         if not reached and max_steps is None:
-            raise SolverError(f"TS stopped at t = {self.ts.getTime()} before t = {t_goal}")
+            raise SolverError(f"TS stopped at t = {self.ts.getTime()} before t = {t_goal} (after {self.steps} "
+                              f"steps; -ts_max_steps is {self.max_steps})")
         return reached
+
+    def _pending_signal(self) -> None:
+        """A signal seen (on every rank: it was reduced) on the step that reached the last output
+        time stops the run here, before another step, with that output written."""
+        if self.pending_signal:
+            self.interrupted = self.pending_signal
+            raise Interrupted(self.pending_signal, self.ts.getTime())
 
     def resume_at(self, t: float, step: int, dt_next: float) -> None:
         """Continue from a checkpoint at time t after `step` steps (the state is set by the caller)."""

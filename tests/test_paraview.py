@@ -44,23 +44,12 @@ def test_pvbatch_renders_a_2d_heap(tmp_path):
                          "heap": {"h0": "theta_max * delta"}, "output": {"times": ["0.5*t1", "t1"]}}, name="cone")
     heap.run(sc, out=out)
     png = tmp_path / "heap.png"
-    # rendering needs an X server: a virtual one of our own (Xvfb, from ./dev's packages), which
-    # names its free display on a pipe once it is ready
-    env = cli_env()
-    xvfb = None
-    if shutil.which("Xvfb"):
-        # (no TCP, no abstract socket: a chroot on this host gets its own display, not the host's)
-        xvfb = subprocess.Popen(["Xvfb", "-displayfd", "1", "-screen", "0", "640x480x24", "-nolisten", "tcp",
-                                 "-nolisten", "local"],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        env["DISPLAY"] = ":" + xvfb.stdout.readline().strip()
-    try:
-        proc = subprocess.run(["pvbatch", str(REPO / "tests" / "paraview_surface.py"), str(out), str(png)],
-                              env=env, capture_output=True, text=True, timeout=300)
-    finally:
-        if xvfb is not None:
-            xvfb.terminate()
-            xvfb.wait(timeout=30)
+    # rendering needs an X server: a virtual one of our own (Xvfb, from ./dev's packages)
+    for attempt in range(3):
+        proc = _pvbatch_on_a_virtual_display(["pvbatch", str(REPO / "tests" / "paraview_surface.py"), str(out),
+                                              str(png)])
+        if "bad X server connection" not in proc.stderr:
+            break                      # (a display that refused pvbatch is the VM's, not fem's: retried)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "paraview surface ok" in proc.stdout
     import matplotlib.image as mpimg
@@ -70,3 +59,29 @@ def test_pvbatch_renders_a_2d_heap(tmp_path):
     coloured = np.ptp(img, axis=2) > 0.2          # a colour-mapped pixel (not grey, not white)
     assert 0.05 < 1 - background.mean() < 0.95
     assert coloured.mean() > 0.02
+
+
+def _pvbatch_on_a_virtual_display(cmd):
+    """Run cmd with DISPLAY on an Xvfb of its own, which names its free display on a pipe once it
+    is ready; the command waits for the display's socket too."""
+    import os
+    import time
+
+    env = cli_env()
+    xvfb = None
+    if shutil.which("Xvfb"):
+        # (no TCP, no abstract socket: a chroot on this host gets its own display, not the host's)
+        xvfb = subprocess.Popen(["Xvfb", "-displayfd", "1", "-screen", "0", "640x480x24", "-nolisten", "tcp",
+                                 "-nolisten", "local"],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        display = xvfb.stdout.readline().strip()
+        env["DISPLAY"] = ":" + display
+        deadline = time.monotonic() + 10.0
+        while not os.path.exists(f"/tmp/.X11-unix/X{display}") and time.monotonic() < deadline:
+            time.sleep(0.05)
+    try:
+        return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    finally:
+        if xvfb is not None:
+            xvfb.terminate()
+            xvfb.wait(timeout=30)

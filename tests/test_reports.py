@@ -67,3 +67,24 @@ def test_scaling_small(tmp_path, monkeypatch):
         # at large L the exact exponent approaches the seed's 1/(α+1) from above
         assert f["seed_exponent"] - 1e-9 <= f["exact_exponent_top_decade"] <= f["seed_exponent"] + 0.03
     assert np.isclose(fits["0"]["exact_exponent_top_decade"], 1.0)
+
+
+def test_the_2d_stage_profile_times_the_real_stage(tmp_path):
+    """benchmarks/surface_profile.py cuts Surface.rates into parts: called in turn they give its
+    dh/dt and dR/dt bit for bit (DG-P0 and DG-P1), and the report has a row per part and degree."""
+    spec = importlib.util.spec_from_file_location("surface_profile", REPO / "benchmarks" / "surface_profile.py")
+    prof = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(prof)
+    for degree in (0, 1):
+        surf, h, R, dh, dR, q = prof.build(1500, degree)
+        surf.rates(0.0, h, R, dh, dR, q)
+        dh2, dR2 = np.full_like(dh, np.nan), np.full_like(dR, np.nan)
+        prof.stage_by_parts(surf, h, R, dh2, dR2)
+        assert np.array_equal(dh, dh2) and np.array_equal(dR, dR2)
+        assert np.any(dh != 0) and np.any(dR != 0)
+    rows = prof.main(["--out", str(tmp_path), "--triangles", "1500", "--rounds", "1", "--calls", "1"])
+    for f in ("surface_profile.csv", "surface_profile.json", "surface_profile.png"):
+        assert (tmp_path / f).is_file()
+    names = {(r["degree"], r["part"]) for r in rows}
+    common = {"load", "direction", "exchange", "transport", "inverse mass", "outflow", "stage"}
+    assert names == {(0, p) for p in common} | {(1, p) for p in common | {"limiter"}}

@@ -230,6 +230,26 @@ def _descendants(pid: int) -> list[int]:
     return out
 
 
+def _lock_holders(path) -> list[str]:
+    """The processes that hold a flock on `path` (from /proc/locks), with their state and command."""
+    try:
+        inode = os.stat(path).st_ino
+    except FileNotFoundError:
+        return []
+    out = []
+    for line in open("/proc/locks").read().splitlines():
+        parts = line.split()
+        if len(parts) > 5 and parts[1] == "FLOCK" and parts[5].rsplit(":", 1)[-1] == str(inode):
+            pid = parts[4]
+            try:
+                cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace")
+                state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                cmd, state = "?", "gone"
+            out.append(f"pid {pid} ({state}): {cmd[:200]}")
+    return out
+
+
 def _alive(pid: int) -> bool:
     """A process that still runs (not gone, not a zombie)."""
     try:
@@ -260,5 +280,10 @@ def test_killing_one_rank_ends_the_other_and_marks_nothing_complete(tmp_path):
     while time.time() < gone and any(_alive(p) for p in ranks):
         time.sleep(0.1)
     assert not any(_alive(p) for p in ranks)         # no rank is left waiting in a collective
+    lock = tmp_path / ".R.lock"                      # (the kernel may drop a dead rank's lock a moment later)
+    free = time.time() + 30
+    while time.time() < free and _lock_holders(lock):
+        time.sleep(0.1)
+    assert not _lock_holders(lock), _lock_holders(lock)
     nxt = run_cli("run", OPEN_CELL, *SHORT, "--out", out)
     assert nxt.returncode == 0 and "died" in nxt.stderr, nxt.stderr

@@ -13,9 +13,11 @@ each timed on its own, round after round, in one process:
 * direction: the vertex-averaged ∇h (the continuous direction s);
 * exchange: the vertex Hamiltonian, the mean layer at each vertex, E, and the exchange sent to
   the triangles (numba loops and numpy);
-* transport: the UFL form of the R equation assembled by DOLFINx (upwind facets, the open edges);
-* inverse mass: the P0 or P1 block mass applied to it;
-* outflow: the outflow functional of each open side;
+* transport: the UFL form of the R equation (upwind facets, the open edges), either assembled by
+  DOLFINx (`--assembler dolfinx`) or by FFCx's kernels in one numba loop (`fused`, fem.fused_surface:
+  this part then holds the inverse mass and the outflow too);
+* inverse mass: the P0 or P1 block mass applied to it (DOLFINx's path);
+* outflow: the outflow functional of each open side (DOLFINx's path);
 * limiter: the post-step vertex-based limiter of a DG-P1 layer (once per step, not per stage);
 * stage: the whole `rates` call, which the parts add up to.
 
@@ -53,14 +55,14 @@ def cell_size_for(triangles: float, radius: float = RADIUS) -> float:
     return math.sqrt(math.pi * radius * radius / (EQUILATERAL * triangles))
 
 
-def build(triangles: float, degree: int, comm=MPI.COMM_WORLD):
+def build(triangles: float, degree: int, comm=MPI.COMM_WORLD, assembler: str = "fused"):
     """(surface, h, R, dh, dR, outflow) of the cone's table at about `triangles` triangles."""
     h_cell = cell_size_for(triangles)
     sc = heap.load(ROOT / "runs" / "cone.toml", [f"table.size=[{RADIUS}]", f"table.cell_size={h_cell}",
                                                  f"scheme.degree={degree}"])
     mesh, tags, sides, delta_of = heap.build_table(sc.table, comm)
     surf = Surface(mesh, tags, sides, sc.surface_model(), degree=degree, direction=sc.scheme.direction,
-                   hamiltonian=sc.scheme.hamiltonian)
+                   hamiltonian=sc.scheme.hamiltonian, assembler=assembler)
     names = sc.names()
     h = names["theta_max"] * delta_of(surf.X)
     h[surf.fixed] = 0.0
@@ -77,16 +79,10 @@ def stage_by_parts(surf, h, R, dh, dR) -> None:
     if surf.continuous_direction:
         surf.update_direction()
     surf.exchange(dh)
-    b = compat.assemble_vector_array(surf.rhs_R)[: surf.nR]
-    _inverse_mass(surf, b, dR)
-
-
-def _inverse_mass(surf, b, dR) -> None:
-    if surf.degree == 0:
-        dR[surf.cells_R[:, 0]] = b[surf.cells_R[:, 0]] / surf.areas_cell
+    if surf.fused is not None:
+        surf.fused(dR)
     else:
-        bc = b[surf.cells_R]
-        dR[surf.cells_R] = (12.0 * bc - 3.0 * bc.sum(axis=1, keepdims=True)) / surf.areas_cell[:, None]
+        surf.inverse_mass(compat.assemble_vector_array(surf.rhs_R)[: surf.nR], dR)
 
 
 def parts(surf, h, R, dh, dR, outflow) -> dict:
@@ -95,10 +91,13 @@ def parts(surf, h, R, dh, dR, outflow) -> dict:
     if surf.continuous_direction:
         out["direction"] = surf.update_direction
     out["exchange"] = lambda: surf.exchange(dh)
-    b = compat.assemble_vector_array(surf.rhs_R)[: surf.nR].copy()
-    out["transport"] = lambda: compat.assemble_vector_array(surf.rhs_R)
-    out["inverse mass"] = lambda: _inverse_mass(surf, b, dR)
-    out["outflow"] = lambda: [compat.assemble_scalar(f) for f in surf.outflow_forms.values()]
+    if surf.fused is not None:
+        out["transport"] = lambda: surf.fused(dR)
+    else:
+        b = compat.assemble_vector_array(surf.rhs_R)[: surf.nR].copy()
+        out["transport"] = lambda: compat.assemble_vector_array(surf.rhs_R)
+        out["inverse mass"] = lambda: surf.inverse_mass(b, dR)
+        out["outflow"] = lambda: [compat.assemble_scalar(f) for f in surf.outflow_forms.values()]
     if surf.degree == 1:
         work = R.copy()
         out["limiter"] = lambda: surf.limit(work)
@@ -106,8 +105,9 @@ def parts(surf, h, R, dh, dR, outflow) -> dict:
     return out
 
 
-def profile(triangles: float, degree: int, rounds: int, calls: int, comm=MPI.COMM_WORLD) -> list[dict]:
-    surf, h, R, dh, dR, q = build(triangles, degree, comm)
+def profile(triangles: float, degree: int, rounds: int, calls: int, comm=MPI.COMM_WORLD,
+            assembler: str = "fused") -> list[dict]:
+    surf, h, R, dh, dR, q = build(triangles, degree, comm, assembler)
     n = comm.allreduce(surf.ncells)
     todo = parts(surf, h, R, dh, dR, q)
     for f in todo.values():                 # compile and warm up
@@ -125,7 +125,7 @@ def profile(triangles: float, degree: int, rounds: int, calls: int, comm=MPI.COM
     rows = []
     for name, ts in times.items():
         med = float(np.median(ts))
-        rows.append({"degree": degree, "triangles": n, "ranks": comm.size, "part": name,
+        rows.append({"assembler": assembler, "degree": degree, "triangles": n, "ranks": comm.size, "part": name,
                      "ns_per_triangle": med, "min": float(min(ts)), "max": float(max(ts)),
                      "share_of_stage": med / stage})
     return rows
@@ -134,20 +134,26 @@ def profile(triangles: float, degree: int, rounds: int, calls: int, comm=MPI.COM
 def _plot(out: Path, rows: list[dict]) -> None:
     plt = pyplot()
     degrees = sorted({r["degree"] for r in rows})
-    fig, axes = plt.subplots(1, len(degrees), figsize=(6 * len(degrees), 4.2), layout="constrained",
-                             squeeze=False)
-    for ax, p in zip(axes[0], degrees):
-        mine = [r for r in rows if r["degree"] == p and r["part"] != "stage"]
-        stage = next(r for r in rows if r["degree"] == p and r["part"] == "stage")
-        names = [r["part"] for r in mine]
-        med = np.array([r["ns_per_triangle"] for r in mine])
-        err = np.array([[r["ns_per_triangle"] - r["min"] for r in mine], [r["max"] - r["ns_per_triangle"] for r in mine]])
-        ax.barh(names, med, xerr=err, color="tab:blue")
-        ax.axvline(stage["ns_per_triangle"], color="k", ls="--", label=f"whole stage {stage['ns_per_triangle']:.0f} ns")
-        ax.invert_yaxis()
-        ax.set_xlabel("ns per triangle (median, range over the rounds)")
-        ax.set_title(f"DG-P{p}, {stage['triangles']} triangles, {stage['ranks']} rank(s)")
-        ax.legend(loc="lower right")
+    assemblers = list(dict.fromkeys(r["assembler"] for r in rows))
+    fig, axes = plt.subplots(len(assemblers), len(degrees), figsize=(6 * len(degrees), 3.6 * len(assemblers)),
+                             layout="constrained", squeeze=False)
+    top = max(r["ns_per_triangle"] for r in rows if r["part"] == "stage")
+    for axrow, a in zip(axes, assemblers):
+        for ax, p in zip(axrow, degrees):
+            mine = [r for r in rows if r["degree"] == p and r["assembler"] == a and r["part"] != "stage"]
+            stage = next(r for r in rows if r["degree"] == p and r["assembler"] == a and r["part"] == "stage")
+            names = [r["part"] for r in mine]
+            med = np.array([r["ns_per_triangle"] for r in mine])
+            err = np.array([[r["ns_per_triangle"] - r["min"] for r in mine],
+                            [r["max"] - r["ns_per_triangle"] for r in mine]])
+            ax.barh(names, med, xerr=err, color="tab:blue" if a == "dolfinx" else "tab:green")
+            ax.axvline(stage["ns_per_triangle"], color="k", ls="--",
+                       label=f"whole stage {stage['ns_per_triangle']:.0f} ns")
+            ax.set_xlim(0, 1.05 * top)
+            ax.invert_yaxis()
+            ax.set_xlabel("ns per triangle (median, range over the rounds)")
+            ax.set_title(f"{a}: DG-P{p}, {stage['triangles']} triangles, {stage['ranks']} rank(s)")
+            ax.legend(loc="lower right")
     fig.savefig(out / "surface_profile.png", dpi=110)
     plt.close(fig)
 
@@ -159,16 +165,18 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--degree", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--calls", type=int, default=4)
+    ap.add_argument("--assembler", nargs="+", default=["dolfinx", "fused"], choices=["dolfinx", "fused"])
     args = ap.parse_args(argv)
     comm = MPI.COMM_WORLD
     rows = []
-    for p in args.degree:
-        rows += profile(args.triangles, p, args.rounds, args.calls, comm)
+    for a in args.assembler:
+        for p in args.degree:
+            rows += profile(args.triangles, p, args.rounds, args.calls, comm, a)
     if comm.rank == 0:
         write_table(args.out, "surface_profile", rows)
         _plot(args.out, rows)
         for r in rows:
-            print(f"DG-P{r['degree']} {r['triangles']:>8d} tri  {r['part']:<13s} {r['ns_per_triangle']:9.1f} ns "
+            print(f"{r['assembler']:<8s} DG-P{r['degree']} {r['triangles']:>8d} tri  {r['part']:<13s} {r['ns_per_triangle']:9.1f} ns "
                   f"[{r['min']:.1f}, {r['max']:.1f}]  {100 * r['share_of_stage']:5.1f}% of a stage")
     return rows
 

@@ -277,6 +277,55 @@ def integral_kernels(compiled) -> dict:
     return {t: v[0][1].tabulate_tensor_float64 for t, v in found.items() if v}
 
 
+def integral_kernels_by_id(compiled) -> dict:
+    """FFCx's `tabulate_tensor_float64` function pointers (cffi) of a compiled form: {integral type:
+    {subdomain id: kernel}}, the types as in `integral_kernels` (id −1: the whole domain)."""
+    uf = compiled.ufcx_form
+    if BASIX_UFL:
+        off = uf.form_integral_offsets
+        return {t: {uf.form_integral_ids[j]: uf.form_integrals[j].tabulate_tensor_float64
+                    for j in range(off[t], off[t + 1])} for t in range(3) if off[t + 1] > off[t]}
+    return {t: {uf.integral_ids(t)[j]: uf.integrals(t)[j].tabulate_tensor_float64 for j in range(uf.num_integrals(t))}
+            for t in range(3) if uf.num_integrals(t)}
+
+
+def form_coefficients(compiled, functions) -> list:
+    """The coefficients of a compiled form in the order its kernels read them, as (values, cell dofs of
+    every local cell, block size) each, the values a live view of the Function's array.  `functions`
+    are the Functions the form may hold (the C++ coefficients are matched to them by their array)."""
+    by_array = {f.x.array.ctypes.data: f for f in functions}
+    out = []
+    for c in cpp_form(compiled).coefficients:
+        f = by_array.get(c.x.array.ctypes.data)
+        if f is None:
+            raise ValueError(f"form_coefficients: the coefficient {c.name!r} is none of the given Functions")
+        V = f.function_space
+        out.append((f.x.array, cell_dofs(V), V.dofmap.index_map_bs))
+    return out
+
+
+def needs_facet_permutations(compiled) -> bool:
+    return bool(cpp_form(compiled).needs_facet_permutations)
+
+
+def facet_permutations(mesh) -> np.ndarray:
+    """The quadrature permutation of each (cell, local facet), cell·(facets per cell) + local facet."""
+    mesh.topology.create_entity_permutations()
+    return np.asarray(mesh.topology.get_facet_permutations(), dtype=np.uint8)
+
+
+def cell_facet_topology(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cells, facets per cell) the local facets of each local cell, and the facet → cell adjacency
+    (offsets, cells)."""
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim, tdim - 1)
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    c2f = mesh.topology.connectivity(tdim, tdim - 1)
+    f2c = mesh.topology.connectivity(tdim - 1, tdim)
+    return (np.asarray(c2f.array, dtype=np.int64).reshape(-1, tdim + 1), np.asarray(f2c.offsets, dtype=np.int64),
+            np.asarray(f2c.array, dtype=np.int64))
+
+
 def form_constants(compiled) -> np.ndarray:
     """The packed constants of a compiled form (empty when it has none)."""
     from dolfinx.cpp import fem as cpp_fem
@@ -285,8 +334,9 @@ def form_constants(compiled) -> np.ndarray:
 
 
 def geometry_nodes(mesh) -> tuple[np.ndarray, np.ndarray]:
-    """(cells incl. ghosts, 2) geometry node indices of each cell, and the (nodes, 3) coordinates."""
-    g = np.asarray(_adjacency_array(mesh.geometry.dofmap), dtype=np.int64).reshape(-1, 2)
+    """(cells incl. ghosts, vertices per cell) geometry node indices of each cell (a P1 simplex mesh),
+    and the (nodes, 3) coordinates."""
+    g = np.asarray(_adjacency_array(mesh.geometry.dofmap), dtype=np.int64).reshape(-1, mesh.topology.dim + 1)
     return g, np.ascontiguousarray(mesh.geometry.x, dtype=np.float64)
 
 

@@ -158,3 +158,19 @@ def jacobian(F, u, u_dot, shift):
     """dF/du + shift · dF/du̇ (the TS IJacobian), from ufl.derivative."""
     du = ufl.TrialFunction(u.function_space)
     return ufl.derivative(F, u, du) + shift * ufl.derivative(F, u_dot, du)
+
+
+def estimated_degrees(form) -> dict:
+    """{integral type: the quadrature degree FFCx takes for it} of a UFL form: UFL's estimate of the
+    integrand's polynomial degree (the largest over its integrals of that type), as FFCx reads it."""
+    from ufl.algorithms import compute_form_data
+
+    data = compute_form_data(form, do_apply_function_pullbacks=True, do_apply_integral_scaling=True,
+                             do_apply_geometry_lowering=True, do_apply_restrictions=True)
+    out: dict = {}
+    for block in data.integral_data:
+        for integral in block.integrals:
+            degree = integral.metadata()["estimated_polynomial_degree"]
+            out[block.integral_type] = max(out.get(block.integral_type, 0), degree)
+    return out
+

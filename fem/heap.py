@@ -21,6 +21,8 @@ A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
     hamiltonian = "corrected"  # |∇h| at the vertices: Hopf–Lax on curvature-corrected values, or "hopf-lax"
     cfl = 0.9                # Δt = cfl × (the SSP coefficient) × the forward-Euler bound (fem.surface)
     epsilon = 1e-3           # the direction's regularisation, ε/θ_n
+    assembler = "fused"      # the R form: FFCx's kernels in one numba loop (fem.fused_surface), or
+                             # "dolfinx" (DOLFINx's assembler, the reference; equal to 1e-14)
     [output]
     times = ["t2", "t_end"]  # numbers or expressions of t1, t_exit, t2, t_end: the events of the
                              # 1-D open cell of length δ_max (the largest distance to an open edge)
@@ -64,6 +66,7 @@ class SurfaceScheme:
     hamiltonian: str = "corrected"
     cfl: float = 0.9
     epsilon: float = 1e-3
+    assembler: str = "fused"
 
 
 @dataclass(frozen=True)
@@ -170,6 +173,8 @@ def _validate(sc: SurfaceScene) -> None:
         raise SceneError(f"scheme.cfl must be in (0, 1] (1 is the monotone bound), got {sc.scheme.cfl}")
     if not (0 < sc.scheme.epsilon < 0.1):
         raise SceneError(f"scheme.epsilon must be in (0, 0.1), got {sc.scheme.epsilon}")
+    if sc.scheme.assembler not in ("fused", "dolfinx"):
+        raise SceneError(f"scheme.assembler of a 2-D scene is 'fused' or 'dolfinx', got {sc.scheme.assembler!r}")
     if sc.output.records < 2:
         raise SceneError(f"output.records must be ≥ 2, got {sc.output.records}")
     for key in ("h0", "R0", "source"):
@@ -380,7 +385,8 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
         mesh, tags, sides, delta_of = build_table(sc.table, comm)
         names = sc.names()
         surf = Surface(mesh, tags, sides, sc.surface_model(), degree=sc.scheme.degree,
-                       direction=sc.scheme.direction, hamiltonian=sc.scheme.hamiltonian)
+                       direction=sc.scheme.direction, hamiltonian=sc.scheme.hamiltonian,
+                       assembler=sc.scheme.assembler)
         if not sides.open_tags and sc.heap.source in (0, 0.0):
             raise SceneError("the table has no open edge and the heap no source: nothing can move; "
                              "open a side (table.walls) or pour (heap.source)")

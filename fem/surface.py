@@ -280,13 +280,15 @@ class Surface:
     """
 
     def __init__(self, mesh, facet_tags, sides: Sides, smodel: SurfaceModel, source=None, degree: int = 0,
-                 direction: str = "vertex", hamiltonian: str = "corrected"):
+                 direction: str = "vertex", hamiltonian: str = "corrected", assembler: str = "fused"):
         if degree not in (0, 1):
             raise SceneError(f"scheme.degree of a 2-D scene is 0 or 1, got {degree}")
         if direction not in ("vertex", "cell"):
             raise SceneError(f"scheme.direction is 'vertex' or 'cell', got {direction!r}")
         if hamiltonian not in ("corrected", "hopf-lax"):
             raise SceneError(f"scheme.hamiltonian is 'corrected' or 'hopf-lax', got {hamiltonian!r}")
+        if assembler not in ("fused", "dolfinx"):
+            raise SceneError(f"scheme.assembler of a 2-D scene is 'fused' or 'dolfinx', got {assembler!r}")
         self.corrected = hamiltonian == "corrected"
         self.mesh, self.facet_tags, self.sides, self.smodel = mesh, facet_tags, sides, smodel
         self.comm = mesh.comm
@@ -357,6 +359,11 @@ class Surface:
         self.d_deposit = smodel.deposit_scale
         self._positive = float(m.exchange_rate(0.0)) == 0.0
         self._uniform_erosion = not self._positive             # saturated: erosion starts on R = 0
+        if assembler == "fused":                                # the R form's kernels in one numba loop
+            from .fused_surface import FusedTransport
+            self.fused = FusedTransport(self)
+        else:                                                   # DOLFINx's assembler (the reference)
+            self.fused = None
 
     def _vertex_weight(self, cells) -> np.ndarray:
         """Σ |T| over the triangles at each local vertex, over every rank."""
@@ -401,7 +408,8 @@ class Surface:
         s = self.direction()
         ds = compat.ds_measure(self.mesh, self.facet_tags)
         transport = dg_transport(R, wR, Q, s, n, [ds(t) for t in self.sides.open_tags])
-        self.rhs_R = compat.compile_form(-transport + (self.exch + self.f) * wR * ufl.dx)
+        self.rhs_R_form = -transport + (self.exch + self.f) * wR * ufl.dx
+        self.rhs_R = compat.compile_form(self.rhs_R_form)
         self.outflow_forms = {t: compat.compile_form(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
                               for t in self.sides.open_tags}
         self.slope_expr = ufl.sqrt(ufl.dot(ufl.grad(self.h), ufl.grad(self.h)))
@@ -467,17 +475,28 @@ class Surface:
         self.exchange(dh)
         if self.source is not None:
             self.f.x.array[self.cells_0] = self.source(t)
+        if self.fused is not None:
+            local = self.fused(dR)
+            if outflow is not None and self.sides.open_tags:
+                total = np.empty(len(self.sides.open_tags))
+                self.comm.Allreduce(local[: len(total)], total, op=MPI.SUM)
+                outflow[:] = total[: len(outflow)]
+            return
         b = compat.assemble_vector_array(self.rhs_R)[: self.nR]
-        if self.degree == 0:
-            dR[self.cells_R[:, 0]] = b[self.cells_R[:, 0]] / self.areas_cell
-        else:                                   # the P1 mass block |T|/12 (I + 11ᵀ), inverted
-            bc = b[self.cells_R]
-            dR[self.cells_R] = (12.0 * bc - 3.0 * bc.sum(axis=1, keepdims=True)) / self.areas_cell[:, None]
+        self.inverse_mass(b, dR)
         if outflow is not None:
             for k, t_ in enumerate(self.sides.open_tags):
                 value = compat.assemble_scalar(self.outflow_forms[t_])
                 if k < len(outflow):
                     outflow[k] = value
+
+    def inverse_mass(self, b: np.ndarray, dR: np.ndarray) -> None:
+        """dR ← M⁻¹ b on the owned triangles (DOLFINx's path; the fused stage applies it itself)."""
+        if self.degree == 0:
+            dR[self.cells_R[:, 0]] = b[self.cells_R[:, 0]] / self.areas_cell
+        else:                                   # the P1 mass block |T|/12 (I + 11ᵀ), inverted
+            bc = b[self.cells_R]
+            dR[self.cells_R] = (12.0 * bc - 3.0 * bc.sum(axis=1, keepdims=True)) / self.areas_cell[:, None]
 
     def stable_dt(self, R: np.ndarray) -> float:
         """The forward-Euler bound of both monotone parts (transport, exchange, deposition; collective)."""

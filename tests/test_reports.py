@@ -75,16 +75,19 @@ def test_the_2d_stage_profile_times_the_real_stage(tmp_path):
     spec = importlib.util.spec_from_file_location("surface_profile", REPO / "benchmarks" / "surface_profile.py")
     prof = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(prof)
-    for degree in (0, 1):
-        surf, h, R, dh, dR, q = prof.build(1500, degree)
-        surf.rates(0.0, h, R, dh, dR, q)
-        dh2, dR2 = np.full_like(dh, np.nan), np.full_like(dR, np.nan)
-        prof.stage_by_parts(surf, h, R, dh2, dR2)
-        assert np.array_equal(dh, dh2) and np.array_equal(dR, dR2)
-        assert np.any(dh != 0) and np.any(dR != 0)
+    for assembler in ("dolfinx", "fused"):
+        for degree in (0, 1):
+            surf, h, R, dh, dR, q = prof.build(1500, degree, assembler=assembler)
+            surf.rates(0.0, h, R, dh, dR, q)
+            dh2, dR2 = np.full_like(dh, np.nan), np.full_like(dR, np.nan)
+            prof.stage_by_parts(surf, h, R, dh2, dR2)
+            assert np.array_equal(dh, dh2) and np.array_equal(dR, dR2)
+            assert np.any(dh != 0) and np.any(dR != 0)
     rows = prof.main(["--out", str(tmp_path), "--triangles", "1500", "--rounds", "1", "--calls", "1"])
     for f in ("surface_profile.csv", "surface_profile.json", "surface_profile.png"):
         assert (tmp_path / f).is_file()
-    names = {(r["degree"], r["part"]) for r in rows}
-    common = {"load", "direction", "exchange", "transport", "inverse mass", "outflow", "stage"}
-    assert names == {(0, p) for p in common} | {(1, p) for p in common | {"limiter"}}
+    names = {(r["assembler"], r["degree"], r["part"]) for r in rows}
+    common = {"load", "direction", "exchange", "transport", "stage"}
+    dolfinx = common | {"inverse mass", "outflow"}
+    assert names == ({("dolfinx", 0, p) for p in dolfinx} | {("dolfinx", 1, p) for p in dolfinx | {"limiter"}}
+                     | {("fused", 0, p) for p in common} | {("fused", 1, p) for p in common | {"limiter"}})

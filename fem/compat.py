@@ -174,14 +174,20 @@ def scatter_forward(f) -> None:
     f.x.scatter_forward()
 
 
-# -O2 (-O3 -march=native measured no faster here); the -W flags silence FFCx's unused tables
+# -O2 (-O3 -march=native measured no faster on the interval's kernels); the -W flags silence
+# FFCx's unused tables
 JIT_FLAGS = ["-O2", "-Wno-unused-variable", "-Wno-unused-const-variable"]
+# the tables' R forms: kernels of 15 cell and 5 facet quadrature points, which the fused
+# multiply-adds of -march=native make 1.4× faster (benchmarks/surface_stage_cost.py); their
+# results differ from -O2's by round-off (2e-15 of the rate)
+NATIVE_JIT_FLAGS = ["-O3", "-march=native", "-Wno-unused-variable", "-Wno-unused-const-variable"]
 
 
-def compile_form(ufl_form, timer: dict | None = None):
-    """JIT-compile a UFL form once; accumulate the time in timer['jit']."""
+def compile_form(ufl_form, timer: dict | None = None, flags: list | None = None):
+    """JIT-compile a UFL form once (with `flags`, JIT_FLAGS by default); accumulate the time in
+    timer['jit']."""
     with jit(timer):
-        options = {"cffi_extra_compile_args": JIT_FLAGS}
+        options = {"cffi_extra_compile_args": JIT_FLAGS if flags is None else flags}
         if BASIX_UFL:
             return _fem.form(ufl_form, jit_options=options)
         return _fem.form(ufl_form, jit_params=options)

@@ -457,7 +457,9 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
         def save(t: float, done: int) -> None:
             ckpt_mod.save(folder.path / "checkpoint.h5", sc, stepper, table, result, t, done, mass0)
 
+        solve0 = time.perf_counter()
         stop, done = step_through(stepper, times, done, at_output, save if folder is not None else None)
+        solve_s = time.perf_counter() - solve0
         bar.done()
         failed = isinstance(stop, SolverError)
         result.times = times[:done]
@@ -472,7 +474,7 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
         result.summary = {
             "scene": sc.name, "dimension": 2, "ranks": comm.size, "triangles": quality["triangles"],
             "vertices": vertices, "dofs_R": comm.allreduce(surf.nR), "steps": stepper.steps,
-            "t_final": stepper.t, "wall_s": time.perf_counter() - wall0,
+            "t_final": stepper.t, "wall_s": time.perf_counter() - wall0, "solve_s": solve_s,
             "mass_initial": mass0, "mass_final": mass, "poured": poured_total,
             "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
             "mass_balance_rel": balance, "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,

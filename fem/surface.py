@@ -51,7 +51,9 @@ each side sends out what its own direction carries out,
 so nothing crosses a ridge (both sides flow away from it) and a valley collects from both
 sides.  F rises with R⁺ and falls with R⁻: with SSP Runge–Kutta under the CFL bound the
 layer stays ≥ 0.  Open edges let Q(R) max(s·n, 0) out; walls let nothing through.  This is
-fem.forms.dg_transport, the open cell's form with s = −e_x on the interval.
+fem.forms.dg_transport, the open cell's form with s = −e_x on the interval.  FFCx compiles it;
+fem.fused_surface calls its kernels from one numba loop (DOLFINx's assembler with
+assembler="dolfinx", the reference).
 
 The exchange and the balance
 ----------------------------
@@ -199,6 +201,42 @@ def exchange_to_cells(cells, R, Rbar, erosion, deposition, uniform_erosion, out)
 
 
 @numba.njit(cache=True)
+def layer_sums(cells_h, cells_R, areas, R, means, out):
+    """means[c] ← the mean layer of triangle c; out[i] ← Σ |T| max(R̄_T, 0) over the triangles T at
+    vertex i (divide by Σ |T| for the mean layer at i)."""
+    out[:] = 0.0
+    m = cells_R.shape[1]
+    for c in range(cells_h.shape[0]):
+        total = 0.0
+        for k in range(m):
+            total += R[cells_R[c, k]]
+        mean = total / m
+        means[c] = mean
+        w = areas[c] * max(mean, 0.0)
+        for k in range(3):
+            out[cells_h[c, k]] += w
+
+
+@numba.njit(cache=True)
+def vertex_exchange(H, mean, fixed, theta_n, E, saturated, v_uh, d_deposit, ero, dep, dh):
+    """The exchange at every local vertex: ero and dep ← the erosion and deposition rates
+    E (Ĥ − θ_n)± (0 on open edges), dh[:len(dh)] ← dep − ero.  E is the rate at each vertex;
+    `saturated` takes E = v_uh for erosion and v_uh min(1, R̄/d) for deposition instead (R̄ = mean)."""
+    for i in range(H.shape[0]):
+        if saturated:
+            e_ero, e_dep = v_uh, v_uh * min(1.0, mean[i] / d_deposit)
+        else:
+            e_ero = e_dep = E[i]
+        excess = H[i] - theta_n
+        ero[i] = e_ero * excess if excess > 0.0 else 0.0
+        dep[i] = -e_dep * excess if excess < 0.0 else 0.0
+        if fixed[i]:
+            ero[i] = dep[i] = 0.0
+        if i < dh.shape[0]:
+            dh[i] = dep[i] - ero[i]
+
+
+@numba.njit(cache=True)
 def vertex_gradient_sums(X, cells, cells_g, areas, h, out):
     """out[j] ← Σ |T| ∇h_T over the triangles T at the vertex whose vector node is j (divide by Σ |T|)."""
     out[:] = 0.0
@@ -321,6 +359,8 @@ class Surface:
         mesh.topology.create_connectivity(1, 2)
         self.fixed = np.asarray(dfem.locate_dofs_topological(self.Vh, 1, open_facets.astype(np.int32)),
                                 dtype=np.int64)
+        self._fixed_mask = np.zeros(len(self.h.x.array), dtype=np.bool_)
+        self._fixed_mask[self.fixed] = True
         w = ufl.TestFunction(self.Vh)
         self.lumped = compat.assemble_vector_array(compat.compile_form(w * ufl.dx))[: self.nh].copy()
         w0 = ufl.TestFunction(self.V0)
@@ -333,6 +373,9 @@ class Surface:
         self._weight = self._vertex_weight(self.cells_h)
         self._Rcell = np.zeros(ncells)
         self._exch_cell = np.zeros(ncells)
+        nv = len(self.h.x.array)
+        self._ero, self._dep = np.zeros(nv), np.zeros(nv)
+        self._no_rate = np.zeros(1)
         if degree == 1:
             self._lo = compat.function(self.Vh, "minus_lower_bound")
             self._hi = compat.function(self.Vh, "upper_bound")
@@ -409,8 +452,9 @@ class Surface:
         ds = compat.ds_measure(self.mesh, self.facet_tags)
         transport = dg_transport(R, wR, Q, s, n, [ds(t) for t in self.sides.open_tags])
         self.rhs_R_form = -transport + (self.exch + self.f) * wR * ufl.dx
-        self.rhs_R = compat.compile_form(self.rhs_R_form)
-        self.outflow_forms = {t: compat.compile_form(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
+        native = compat.NATIVE_JIT_FLAGS
+        self.rhs_R = compat.compile_form(self.rhs_R_form, flags=native)
+        self.outflow_forms = {t: compat.compile_form(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t), flags=native)
                               for t in self.sides.open_tags}
         self.slope_expr = ufl.sqrt(ufl.dot(ufl.grad(self.h), ufl.grad(self.h)))
         self.flux_expr = Q(R) * s
@@ -439,23 +483,18 @@ class Surface:
         else:
             steepest_descent(self.X, self.cells_h, h, H)
         compat.ghost_reduce(self._Hf, "max")
-        self._Rcell[:] = self.cell_means(R)
         mean = self._meanf.x.array
-        vertex_sums(self.cells_h, self.areas_cell * np.maximum(self._Rcell, 0.0), mean)
+        layer_sums(self.cells_h, self.cells_R, self.areas_cell, R, self._Rcell, mean)
         compat.ghost_reduce(self._meanf, "add")
         np.divide(mean, self._weight, out=mean, where=self._weight > 0)
-        excess = H - theta_n
-        if isinstance(m.exchange, SaturatedExchange):
-            E_ero = m.exchange.v_uh
-            E_dep = m.exchange.v_uh * np.minimum(1.0, mean / self.d_deposit)
-        else:
-            E_ero = E_dep = m.exchange_rate(mean)
-        ero = np.where(excess > 0.0, E_ero * excess, 0.0)
-        dep = np.where(excess < 0.0, -E_dep * excess, 0.0)
-        ero[self.fixed] = 0.0
-        dep[self.fixed] = 0.0
-        dh[:] = (dep - ero)[: self.nh]
-        exchange_to_cells(self.cells_h, self._Rcell, mean, ero, dep, self._uniform_erosion, self._exch_cell)
+        saturated = isinstance(m.exchange, SaturatedExchange)
+        if saturated:
+            E, v_uh = self._no_rate, m.exchange.v_uh
+        else:                                   # the model's law (fem.model), at the mean layers
+            E, v_uh = np.broadcast_to(np.asarray(m.exchange_rate(mean), dtype=float), mean.shape), 0.0
+        vertex_exchange(H, mean, self._fixed_mask, theta_n, E, saturated, v_uh, self.d_deposit,
+                        self._ero, self._dep, dh[: self.nh])
+        exchange_to_cells(self.cells_h, self._Rcell, mean, self._ero, self._dep, self._uniform_erosion, self._exch_cell)
         self.exch.x.array[self.cells_0] = self._exch_cell
 
     def update_direction(self) -> None:

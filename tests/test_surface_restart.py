@@ -57,7 +57,7 @@ def assert_same_fields(a, b) -> None:
     sa, sb = summary(a), summary(b)
     assert sb["complete"] is True and sb["mass_initial"] > 0
     assert abs(sb["mass_balance_rel"]) <= 1e-10
-    for key in ("wall_s", "restarted_from"):
+    for key in ("wall_s", "solve_s", "restarted_from"):
         sa.pop(key), sb.pop(key)
     assert sa == sb                            # steps, times, masses, poured, outflow, min R, ...
 

@@ -91,3 +91,19 @@ def test_the_2d_stage_profile_times_the_real_stage(tmp_path):
     dolfinx = common | {"inverse mass", "outflow"}
     assert names == ({("dolfinx", 0, p) for p in dolfinx} | {("dolfinx", 1, p) for p in dolfinx | {"limiter"}}
                      | {("fused", 0, p) for p in common} | {("fused", 1, p) for p in common | {"limiter"}})
+
+
+def test_surface_stage_cost_times_three_stages_of_one_operator():
+    """benchmarks/surface_stage_cost.py: the hand-written loop (benchmarks/surface_reference.py), fem's
+    fused stage and DOLFINx's assembler give the same dh/dt, dR/dt and outflow (to 1e-12) before
+    any is timed, on a small disc; a ratio is reported."""
+    spec = importlib.util.spec_from_file_location("surface_stage_cost", REPO / "benchmarks" / "surface_stage_cost.py")
+    cost = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cost)
+    run = cost.one_run(1500, rounds=1, calls=1)
+    assert run["degrees"] == {"cell": 7, "exterior_facet": 8, "interior_facet": 8}
+    assert set(run["check"]) == {"fem", "dolfinx", "hand-written"}
+    for name, check in run["check"].items():
+        assert max(check.values()) <= 1e-12, (name, check)
+    assert run["check"]["hand-written"]["dR"] > 0.0          # computed apart, not a copy of fem's rates
+    assert run["ratio"] > 0 and all(len(t) == 1 for t in run["times"].values())

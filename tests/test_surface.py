@@ -190,3 +190,24 @@ def heap_run(sc):
     from fem import heap
 
     return heap.run(sc)
+
+
+@pytest.mark.mpi
+def test_the_large_cone_runs_to_t_end_on_two_ranks_in_its_reduced_form(tmp_path):
+    """runs/cone_large.toml (L = 300 d; in full 1.6·10⁵ triangles, docs/performance.md) at cells of 25 d
+    on two ranks: to t_end, with its progress lines, conservative, non-negative, and pouring over
+    the rim (its accuracy is the cone's, tested above on smaller tables)."""
+    import shutil
+
+    from conftest import run_cli, summary
+
+    if shutil.which("mpirun") is None:
+        pytest.skip("no mpirun")
+    p = run_cli("run", "runs/cone_large.toml", "--set", "table.cell_size=25", "--out", tmp_path / "out", ranks=2)
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = summary(tmp_path / "out")
+    assert s["complete"] and s["ranks"] == 2 and s["t_final"] == pytest.approx(s["times"][-1], rel=1e-12)
+    assert len(s["times"]) == 6 and s["triangles"] > 500
+    assert abs(s["mass_balance_rel"]) <= 1e-10 and s["min_R_rel"] >= -1e-12
+    assert "progress 100.0%" in p.stderr and p.stderr.count("progress ") >= 10
+    assert s["outflow"]["rim"] > 0.0

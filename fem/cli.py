@@ -40,11 +40,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("scene")
     c.add_argument("--out", help="output folder (default results/<scene name>-work-precision)")
     c.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a scene value")
-    c.add_argument("--schemes", help="comma-separated methods (default: all): " + ", ".join(_method_names()))
-    c.add_argument("--cells", help="comma-separated mesh ladder for every FE scheme (default: one per scheme)")
+    c.add_argument("--schemes", help="comma-separated methods (default: all): " + ", ".join(_method_names())
+                   + "; on a 2-D scene: dg-p0-ssp, dg-p1-ssp, cartesian-muscl")
+    c.add_argument("--cells", help="comma-separated mesh ladder for every FE scheme (default: one per scheme); "
+                                   "on a 2-D scene, cells along the table's length")
     c.add_argument("--baseline-cells", help="comma-separated mesh ladder for the baselines")
     c.add_argument("--until", choices=("t1", "t_end"), default="t_end",
-                   help="stop at t1 (with the scene's output times before it), or go on through them to t_end (the *_full columns)")
+                   help="(1-D scenes) stop at t1 (with the scene's output times before it), or go on through them to t_end (the *_full columns)")
     c.add_argument("--repeat", type=int, default=5,
                    help="time a solve to t1 shorter than 1 s this many times in all, keep the fastest (default 5)")
     c.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
@@ -261,6 +263,9 @@ def _convergence(args, argv) -> int:
 
     if args.repeat < 1:
         raise SceneError(f"--repeat must be ≥ 1, got {args.repeat}")
+    from . import heap
+    if heap.is_surface(scene_mod.read_toml(args.scene)):
+        return _convergence_2d(args, argv)
     sc = scene_mod.load(args.scene, args.set)
     chosen = methods(args.schemes.split(",") if args.schemes else None,
                      _ints(args.cells, "--cells"), _ints(args.baseline_cells, "--baseline-cells"))
@@ -269,6 +274,23 @@ def _convergence(args, argv) -> int:
                                   "fem " + " ".join(argv))
     if _rank() == 0 and info:
         print(convergence.markdown_ratios(info["ratios"]))
+        print(f"wrote {out}/work_precision.csv, work_precision.png, orders.csv, ratios.csv")
+    return 0
+
+
+def _convergence_2d(args, argv) -> int:
+    from . import convergence2d, heap
+    from .errors import SceneError
+
+    if args.until != "t_end":
+        raise SceneError("--until is for 1-D scenes; a 2-D report measures t₁ and every output time")
+    sc = heap.load(args.scene, args.set)
+    out = Path(args.out) if args.out else DEFAULT_OUT / f"{sc.name}-work-precision"
+    info = convergence2d.run_report(sc, out, args.schemes.split(",") if args.schemes else None,
+                                    _ints(args.cells, "--cells"), _ints(args.baseline_cells, "--baseline-cells"),
+                                    args.repeat, args.overwrite, "fem " + " ".join(argv))
+    if _rank() == 0 and info:
+        print(convergence2d.markdown_ratios(info["ratios"]))
         print(f"wrote {out}/work_precision.csv, work_precision.png, orders.csv, ratios.csv")
     return 0
 

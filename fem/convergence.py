@@ -148,7 +148,7 @@ def baseline_module(name: str):
             raise SceneError("the pyclaw-mc baseline needs clawpack: run `./dev install-pyclaw` (or "
                              "`.venv/bin/pip install clawpack`), or leave it out with --schemes")
         return mod
-    return importlib.import_module("numpy_fv")
+    return importlib.import_module("surface_fv" if name == "surface_fv" else "numpy_fv")
 
 
 def _baseline_run(measure: Measure, m: Method, cells: int, times: list[float]):

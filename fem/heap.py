@@ -351,6 +351,8 @@ class SurfaceResult:
     surface: object = None
     outflow_t: list = field(default_factory=list)
     outflow_q: list = field(default_factory=list)   # cumulative outflow per open side (rank 0)
+    solve_at: list = field(default_factory=list)    # time-loop seconds to each output time of this run
+    steps_at: list = field(default_factory=list)    # steps to each output time (of this run, after a restart)
 
 
 def _check_everywhere(comm, bad_local: bool, message: str) -> None:
@@ -448,6 +450,8 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> SurfaceResult:
             result.outflow_q.append(np.zeros(stepper.nq))
 
         def at_output(t: float) -> None:
+            result.solve_at.append(time.perf_counter() - solve0)
+            result.steps_at.append(stepper.steps)
             h, R, _ = stepper.state
             result.frames["h"].append(h.copy())
             result.frames["R"].append(R.copy())

@@ -294,7 +294,11 @@ def ratios(rows: list[dict], levels=LEVELS, measure: str = "t1") -> list[dict]:
 
 
 # -- outputs ------------------------------------------------------------------------------
-def plot(rows: list[dict], path: Path, title: str) -> None:
+def plot(rows: list[dict], path: Path, title: str, levels=LEVELS, size_key: str = "cells",
+         size_label: str = "cells", error_label: str = "relative L1 error of the cell averages of R at t₁",
+         wall_label: str = "wall time to t₁ [s] (solve, warm JIT)") -> None:
+    """Error against wall time (left) and against mesh size (right), a curve per method (dashed:
+    the baselines); also the 2-D report's (fem.convergence2d: against the cell size, finer right)."""
     plt = io.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 5))
     names = list(dict.fromkeys(r["scheme"] for r in rows))
@@ -303,14 +307,16 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
         base = rs[0]["kind"] == "baseline"
         style = dict(ls="--" if base else "-", marker="s" if base else "o", ms=4, label=n)
         axes[0].loglog([r["wall_s"] for r in rs], [r["rel_l1_R"] for r in rs], **style)
-        axes[1].loglog([r["cells"] for r in rs], [r["rel_l1_R"] for r in rs], **style)
+        axes[1].loglog([r[size_key] for r in rs], [r["rel_l1_R"] for r in rs], **style)
     for ax in axes:
-        for lv in LEVELS:
+        for lv in levels:
             ax.axhline(lv, color="0.8", lw=0.8, zorder=0)
         ax.grid(True, which="major", alpha=0.3)
-        ax.set_ylabel("relative L1 error of the cell averages of R at t₁")
-    axes[0].set_xlabel("wall time to t₁ [s] (solve, warm JIT)")
-    axes[1].set_xlabel("cells")
+        ax.set_ylabel(error_label)
+    axes[0].set_xlabel(wall_label)
+    axes[1].set_xlabel(size_label)
+    if size_key != "cells":                       # a cell size: finer to the right
+        axes[1].invert_xaxis()
     axes[0].legend(fontsize=8)
     axes[0].set_title(title, fontsize=9)
     axes[1].set_title("the same runs against mesh size", fontsize=9)

@@ -41,7 +41,7 @@ from mpi4py import MPI
 
 from . import analytic, io, radial
 from . import scene as scene_mod
-from .convergence import baseline_module, fit_slope, wall_at_error
+from .convergence import baseline_module, fit_slope, plot, wall_at_error
 from .errors import SceneError
 from .heap import SurfaceScene, field_function
 from .methods import Method
@@ -246,31 +246,6 @@ def ratios(rows: list[dict], levels=LEVELS) -> list[dict]:
     return out
 
 
-def plot(rows: list[dict], path: Path, title: str) -> None:
-    plt = io.pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
-    for n in dict.fromkeys(r["scheme"] for r in rows):
-        rs = sorted((r for r in rows if r["scheme"] == n), key=lambda r: r["cells"])
-        base = rs[0]["kind"] == "baseline"
-        style = dict(ls="--" if base else "-", marker="s" if base else "o", ms=4, label=n)
-        axes[0].loglog([r["wall_s"] for r in rs], [r["rel_l1_R"] for r in rs], **style)
-        axes[1].loglog([r["cell_size"] for r in rs], [r["rel_l1_R"] for r in rs], **style)
-    for ax in axes:
-        for lv in LEVELS:
-            ax.axhline(lv, color="0.8", lw=0.8, zorder=0)
-        ax.grid(True, which="major", alpha=0.3)
-        ax.set_ylabel("relative L1 error of R at t₁")
-    axes[0].set_xlabel("wall time to t₁ [s] (time loop, compiled)")
-    axes[1].set_xlabel("cell size [d]")
-    axes[1].invert_xaxis()
-    axes[0].legend(fontsize=8)
-    axes[0].set_title(title, fontsize=9)
-    axes[1].set_title("the same runs against the cell size", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def markdown_ratios(ratio_rows: list[dict]) -> str:
     def f(v, spec=".3g"):
         return "–" if v is None or not np.isfinite(v) else format(v, spec)
@@ -311,7 +286,9 @@ def run_report(sc: SurfaceScene, out: Path, names: list[str] | None, cells: tupl
         io.write_table(folder.path, "orders", info["orders"])
         io.write_table(folder.path, "ratios", info["ratios"])
         plot(rows, folder.path / "work_precision.png",
-             f"{sc.name} ({ref.kind}): error of R at t₁ against wall time, same machine and measure")
+             f"{sc.name} ({ref.kind}): error of R at t₁ against wall time, same machine and measure",
+             levels=LEVELS, size_key="cell_size", size_label="cell size [d]",
+             error_label="relative L1 error of R at t₁", wall_label="wall time to t₁ [s] (time loop, compiled)")
         folder.commit(folder.target)
         return info
     except BaseException:

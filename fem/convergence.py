@@ -237,19 +237,22 @@ def fit_slope(x, y) -> float:
     return float(np.polyfit(np.log(x[keep]), np.log(y[keep]), 1)[0])
 
 
-def orders(rows: list[dict]) -> list[dict]:
-    """Observed orders (error ∝ cells^-p), and how error falls with wall time, per method."""
+ORDER_FITS = {"order_R": "rel_l1_R", "order_h_tilde": "rel_l1_h_tilde", "order_R_full": "rel_l1_R_full",
+              "order_linf_R": "linf_R"}
+
+
+def orders(rows: list[dict], fits: dict = ORDER_FITS) -> list[dict]:
+    """Observed orders (error ∝ cells^-p) of each error named in `fits` (order key → row key), and
+    how the wall time grows with the cells and the error falls with it, per method."""
     out = []
     for name in dict.fromkeys(r["scheme"] for r in rows):
         rs = sorted((r for r in rows if r["scheme"] == name), key=lambda r: r["cells"])
         cells = [r["cells"] for r in rs]
-        out.append({"scheme": name, "points": len(rs), "cells_min": cells[0], "cells_max": cells[-1],
-                    "order_R": -fit_slope(cells, [r["rel_l1_R"] for r in rs]),
-                    "order_h_tilde": -fit_slope(cells, [r["rel_l1_h_tilde"] for r in rs]),
-                    "order_R_full": -fit_slope(cells, [r["rel_l1_R_full"] for r in rs]),
-                    "order_linf_R": -fit_slope(cells, [r["linf_R"] for r in rs]),
-                    "wall_exponent": fit_slope(cells, [r["wall_s"] for r in rs]),
-                    "error_wall_slope": fit_slope([r["wall_s"] for r in rs], [r["rel_l1_R"] for r in rs])})
+        row = {"scheme": name, "points": len(rs), "cells_min": cells[0], "cells_max": cells[-1]}
+        row.update({k: -fit_slope(cells, [r[e] for r in rs]) for k, e in fits.items()})
+        row["wall_exponent"] = fit_slope(cells, [r["wall_s"] for r in rs])
+        row["error_wall_slope"] = fit_slope([r["wall_s"] for r in rs], [r["rel_l1_R"] for r in rs])
+        out.append(row)
     return out
 
 

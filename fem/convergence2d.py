@@ -41,7 +41,8 @@ from mpi4py import MPI
 
 from . import analytic, io, radial
 from . import scene as scene_mod
-from .convergence import baseline_module, fit_slope, plot, wall_at_error
+from .convergence import baseline_module, plot, wall_at_error
+from .convergence import orders as convergence_orders
 from .errors import SceneError
 from .heap import SurfaceScene, field_function
 from .methods import Method
@@ -217,16 +218,7 @@ def run_ladders(ref: Reference, names: list[str], ladders: dict, repeat: int, co
 
 # -- fits, ratios, outputs -----------------------------------------------------------------------
 def orders(rows: list[dict]) -> list[dict]:
-    out = []
-    for name in dict.fromkeys(r["scheme"] for r in rows):
-        rs = sorted((r for r in rows if r["scheme"] == name), key=lambda r: r["cells"])
-        cells = [r["cells"] for r in rs]
-        out.append({"scheme": name, "points": len(rs), "cells_min": cells[0], "cells_max": cells[-1],
-                    "order_R": -fit_slope(cells, [r["rel_l1_R"] for r in rs]),
-                    "order_R_full": -fit_slope(cells, [r["rel_l1_R_full"] for r in rs]),
-                    "order_h": -fit_slope(cells, [r["rel_l1_h"] for r in rs]),
-                    "wall_exponent": fit_slope(cells, [r["wall_s"] for r in rs])})
-    return out
+    return convergence_orders(rows, {"order_R": "rel_l1_R", "order_R_full": "rel_l1_R_full", "order_h": "rel_l1_h"})
 
 
 def ratios(rows: list[dict], levels=LEVELS) -> list[dict]:

@@ -32,6 +32,13 @@ conserved to round-off.
 which is Godunov's flux for H(p) = |p| (convex, least at 0): ridges take the steeper side, valleys
 are flat.  The same |∇h| drives the exchange, so ∂(h + R)/∂t is a divergence in every cell.
 
+**Beside an open edge** a cell reads its slope to the edge itself, |∇h| = h/δ (δ its distance to the
+edge, where h = 0 and ∇h is normal to it), and its exchange is scaled by min(1, 2δ/Δx) so that a
+cell centre close to the edge does not make the step stiff (Russo and Smereka's sub-cell fix for
+level sets, J. Comput. Phys. 163, 2000).  Without it the ghost values of h, read by the one-sided
+differences, carry an error of O(Δx) from cell to cell where the edge runs along a grid line: an
+O(1) error of |∇h| that the exchange turns into R (the cone's error stopped at 1.7%).
+
 **R: MUSCL with minmod** slopes and the upwind flux Q(R_up) s·n at every face, s from the centred
 gradient of h at the face.  The exchange is fem's: E (|∇h| − θ_n) where it erodes, and deposition
 switched off linearly below one grain, E min(1, R/d) (ξ' for the interpolated law).
@@ -73,6 +80,7 @@ class Grid:
     ghosts: np.ndarray          # (g, 2) indices of the ghost cells
     mirror_h: sp.csr_matrix     # (g, nx·ny): h at the ghosts from h on the table (−h at an open edge)
     mirror_R: sp.csr_matrix     # the same for R (+R everywhere)
+    rim: np.ndarray             # (nx, ny) a table cell's distance to the open edge beside it, else 0
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -108,7 +116,7 @@ def build_grid(spec: T.TableSpec, dx: float) -> Grid:
     lo, hi = line.points.min(axis=0) - 3 * dx, line.points.max(axis=0) + 3 * dx
     nx, ny = (int(math.ceil(v)) for v in (hi - lo) / dx)
     g = Grid(float(lo[0]), float(lo[1]), dx, np.zeros((nx, ny), np.int8), np.zeros((0, 2), np.int64),
-             sp.csr_matrix((0, nx * ny)), sp.csr_matrix((0, nx * ny)))
+             sp.csr_matrix((0, nx * ny)), sp.csr_matrix((0, nx * ny)), np.zeros((nx, ny)))
     X, Y = g.centres()
     P = np.stack([X.ravel(), Y.ravel()], axis=1)
     if spec.shape == "disc":
@@ -167,7 +175,18 @@ def build_grid(spec: T.TableSpec, dx: float) -> Grid:
         M[np.abs(M) < 1e-15] = 0.0
         M = sp.csr_matrix(M)
         maps.append(sp.csr_matrix((M.data, used[M.indices], M.indptr), shape=(len(ghosts), nx * ny)))
-    return Grid(g.x0, g.y0, dx, kind, ghosts, maps[0], maps[1])
+    # the table cells beside an open edge (a 4-neighbour is a ghost of an open edge), and their distance to it
+    open_ghost = np.zeros(nx * ny, dtype=bool)
+    open_ghost[flat[kinds_of[flat] == T.OPEN]] = True
+    open_ghost = open_ghost.reshape(nx, ny)
+    beside = np.zeros_like(open_ghost)
+    for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        beside |= np.roll(np.roll(open_ghost, di, axis=0), dj, axis=1)
+    beside &= kind == INSIDE
+    dist = np.zeros(nx * ny)
+    dist[beside.ravel()] = _delta(spec)(P[beside.ravel()])     # to the nearest open edge, not a wall
+    rim = np.where(beside, np.maximum(dist.reshape(nx, ny), 1e-12 * dx), 0.0)
+    return Grid(g.x0, g.y0, dx, kind, ghosts, maps[0], maps[1], rim)
 
 
 @numba.njit(cache=True)
@@ -220,7 +239,7 @@ def _hamiltonian(h, kind, dx, H):
 
 
 @numba.njit(cache=True)
-def _rates(h, R, kind, dx, H, dh, dR, Fx, Fy, theta_n, eps2, v_uh, xi, deposit, c, delta, alpha):
+def _rates(h, R, kind, rim, dx, H, dh, dR, Fx, Fy, theta_n, eps2, v_uh, xi, deposit, c, delta, alpha):
     """dh/dt and dR/dt at the table cells; the outflow rate through the ghost faces."""
     nx, ny = h.shape
     _hamiltonian(h, kind, dx, H)
@@ -259,7 +278,12 @@ def _rates(h, R, kind, dx, H, dh, dR, Fx, Fy, theta_n, eps2, v_uh, xi, deposit, 
             Rc = R[i, j]
             E = v_uh if xi <= 0.0 else v_uh * max(Rc, 0.0) / (max(Rc, 0.0) + xi)
             ex = H[i, j] - theta_n
+            scale = 1.0
+            if rim[i, j] > 0.0:                 # beside an open edge: the slope to the edge itself
+                ex = max(h[i, j], 0.0) / rim[i, j] - theta_n
+                scale = min(1.0, rim[i, j] / (0.5 * dx))
             rate = E * ex if ex > 0.0 else E * min(1.0, max(Rc, 0.0) / deposit) * ex
+            rate *= scale
             dh[i, j] = -rate
             dR[i, j] = rate - (Fx[i, j] - Fx[i - 1, j] + Fy[i, j] - Fy[i, j - 1]) / dx
             if kind[i + 1, j] != 1:
@@ -350,7 +374,7 @@ class Solver:
     def rates(self, h, R, dh, dR) -> float:
         H, Fx, Fy = self.work[5], self.work[6], self.work[7]
         self.fill(h, R)
-        return _rates(h, R, self.grid.kind, self.grid.dx, H, dh, dR, Fx, Fy, self.theta_n, self.eps2, self.v_uh,
+        return _rates(h, R, self.grid.kind, self.grid.rim, self.grid.dx, H, dh, dR, Fx, Fy, self.theta_n, self.eps2, self.v_uh,
                       self.xi, self.deposit, self.c, self.delta, self.alpha)
 
     def stable_dt(self) -> float:

@@ -77,8 +77,8 @@ def strip_fv(strip_ref):
 
 
 def test_the_cartesian_baseline_converges_on_the_strip(strip_ref, strip_fv):
-    """Its own convergence against the exact open cell at 30° (measured 1.21e-2, 7.74e-3, 4.25e-3 at
-    t₁: a fitted order 0.75), with its balance exact and R ≥ 0."""
+    """Its own convergence against the exact open cell at 30° (measured 1.21e-2, 7.19e-3, 3.97e-3 at
+    t₁: a fitted order 0.80), with its balance exact and R ≥ 0."""
     errs = []
     for cells, r in strip_fv.items():
         P = np.stack([r.x, r.y], axis=1)
@@ -89,6 +89,20 @@ def test_the_cartesian_baseline_converges_on_the_strip(strip_ref, strip_fv):
     order = -np.polyfit(np.log([40, 80, 160]), np.log(errs), 1)[0]
     assert errs[0] > errs[1] > errs[2] and errs[2] < 6e-3
     assert order > 0.6, (errs, order)
+
+
+def test_the_cartesian_baseline_converges_on_the_cone():
+    """Against the radial reduction at t₁ (measured 2.13%, 0.78%, 0.29% at cells of 2, 1, 0.5 d: a
+    fitted order 1.4). Without the sub-cell fix beside the open rim it stopped at 1.7%."""
+    ref = convergence2d.Reference(heap.load(CONE))
+    errs = []
+    for cells in (20, 40, 80):
+        r = surface_fv.solve(ref.scene, 40.0 / cells, ref.times[:ref.i1 + 1])
+        P = np.stack([r.x, r.y], axis=1)
+        errs.append(convergence2d.rel_l1(1.0, r.R[ref.i1], ref.R(P, ref.i1)))
+        assert abs(r.mass + r.outflow - r.mass0) / r.mass0 < 1e-12
+    order = -np.polyfit(np.log([20, 40, 80]), np.log(errs), 1)[0]
+    assert errs[2] < 5e-3 and order > 1.0, (errs, order)
 
 
 def test_the_cartesian_baseline_on_the_aligned_strip():

@@ -1,8 +1,8 @@
-r"""A hand-written compiled DG-P1 stage of fem's scheme: the floor for `fem.fused`.
+r"""A hand-written compiled DG-P1 stage of fem's scheme: the floor for `fem.open_cell.fused_stage`.
 
 Not a dependency of fem: the reference loop that `benchmarks/stage_cost.py` times side by
 side with the fused stage, for the saturated exchange E = v_uh and the linear velocity
-v(R) = Γ(R + d).  It computes the same semi-discrete operator as `fem.forms.dg_residual`,
+v(R) = Γ(R + d).  It computes the same semi-discrete operator as `fem.core.forms.dg_residual`,
 written out by hand.  On a cell K = [x_l, x_r] of size h, with nodal P1 values
 (h̃_l, h̃_r) and (R_l, R_r), φ_l = 1 − s and φ_r = s:
 

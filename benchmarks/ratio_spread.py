@@ -22,7 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fem.io import pyplot, write_table  # noqa: E402
+from fem.core.output import pyplot, write_table  # noqa: E402
 
 
 def one_run(out: Path, schemes: str) -> list[dict]:

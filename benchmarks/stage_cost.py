@@ -6,7 +6,7 @@
 On the paper's open cell with N cells (DG-P1, one rank), at the exact state of t₁, three
 implementations of u̇ = M⁻¹ b(u) are timed in turn, round after round, in one process:
 
-* `fused`: fem's default stage (`fem.fused`: FFCx's kernels called from one numba loop);
+* `fused`: fem's default stage (`fem.open_cell.fused_stage`: FFCx's kernels called from one numba loop);
 * `dolfinx`: the reference path (`scheme.assembler = "dolfinx"`: DOLFINx's assembler into b,
   then PETSc's MatMult with the inverse block mass matrix);
 * `hand-written`: `benchmarks/dg_p1_reference.py`, the same operator written out by hand in
@@ -33,11 +33,12 @@ sys.path.insert(0, str(ROOT))
 
 from mpi4py import MPI  # noqa: E402
 
-from fem import analytic, compat, meshing  # noqa: E402
-from fem.discretisation import H_TILDE, R_FIELD, Discretisation  # noqa: E402
-from fem.io import pyplot, write_table  # noqa: E402
-from fem.scene import load  # noqa: E402
-from fem.stepper import TimeStepper  # noqa: E402
+from fem.core import analytic, compat
+from fem.open_cell import meshing  # noqa: E402
+from fem.open_cell.discretisation import H_TILDE, R_FIELD, Discretisation  # noqa: E402
+from fem.core.output import pyplot, write_table  # noqa: E402
+from fem.open_cell.scene import load  # noqa: E402
+from fem.open_cell.cell_stepper import OpenCellStepper  # noqa: E402
 
 log = logging.getLogger("stage_cost")
 
@@ -59,7 +60,7 @@ def _stepper(scene, assembler: str):
     for field, exact in ((H_TILDE, h_exact), (R_FIELD, R_exact)):
         V, to_W = disc.sub[field]
         disc.u.x.array[to_W] = exact(compat.dof_x(V), t1)
-    return disc, TimeStepper(disc)
+    return disc, OpenCellStepper(disc)
 
 
 def _canonical(disc) -> np.ndarray:

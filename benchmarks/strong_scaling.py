@@ -22,8 +22,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fem.fields import read_fields  # noqa: E402
-from fem.io import pyplot, write_table  # noqa: E402
+from fem.core.fields import read_fields  # noqa: E402
+from fem.core.output import pyplot, write_table  # noqa: E402
 
 
 def mpirun(n: int) -> list[str]:
@@ -57,8 +57,8 @@ def main(argv=None) -> int:
         if reference is None:
             reference = fields
         diff = max(float(np.max(np.abs(fields[name][-1] - reference[name][-1]))) for name in ("R", "h_tilde"))
-        rows.append({"ranks": n, "cells": s["cells"], "dofs": s["dofs"], "steps": s["steps"],
-                     "solve_s": s["wall_s"]["solve"], "jit_s": s["wall_s"]["jit"], "total_s": s["wall_s"]["total"],
+        rows.append({"ranks": n, "cells": s["open_cell"]["cells"], "dofs": s["open_cell"]["dofs"], "steps": s["steps"],
+                     "solve_s": s["wall_s"]["solve"], "jit_s": s["open_cell"]["jit_s"], "total_s": s["wall_s"]["total"],
                      "max_diff_vs_1_rank": diff})
     for r in rows:
         r["speedup"] = rows[0]["solve_s"] / r["solve_s"]

@@ -11,6 +11,8 @@ import logging
 import sys
 from pathlib import Path
 
+import fem
+
 DEFAULT_OUT = Path("results")
 
 
@@ -64,11 +66,14 @@ def _parser() -> argparse.ArgumentParser:
                                                      "space–time rows: FILE.gif, or FILE.mp4 (needs ffmpeg)")
     v.add_argument("--fps", type=float, default=20.0, help="frames per second of --animate (default 20)")
     v.add_argument("--window", action="store_true", help="also open a window (needs a display)")
+    k = sub.add_parser("keys", help="print the scene-key reference of both dimensions (markdown), from the "
+                                    "dataclasses that read scene files")
+    k.add_argument("--write", metavar="FILE", help="write it to FILE (docs/scene_keys.md) instead")
     return p
 
 
 def _method_names() -> list[str]:
-    from .methods import ALL_METHODS
+    from fem.reports.methods import ALL_METHODS
 
     return list(ALL_METHODS)
 
@@ -79,7 +84,7 @@ def _ints(text: str | None, what: str) -> tuple | None:
     try:
         return tuple(int(v) for v in text.split(","))
     except ValueError:
-        from .errors import SceneError
+        from fem.core.errors import SceneError
 
         raise SceneError(f"{what} expects comma-separated integers, got {text!r}") from None
 
@@ -131,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     ours, petsc = _split_petsc(argv)
     args = _parser().parse_args(ours)
     _configure_logging(getattr(args, "quiet", False))
-    from .errors import RunInterrupted, SceneError, SolverError
+    from fem.core.errors import RunInterrupted, SceneError, SolverError
 
     rank0 = _rank() == 0
     try:
@@ -147,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
             return _convergence(args, argv)
         if args.command == "sweep":
             return _sweep(args)
+        if args.command == "keys":
+            return _keys(args)
         return _view(args)
     except (SceneError, SolverError) as exc:
         if rank0:
@@ -168,23 +175,11 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args) -> int:
     from mpi4py import MPI
 
-    from . import heap, scene as scene_mod
-    from .run import run
-
-    data = scene_mod.read_toml(args.scene)
-    if heap.is_surface(data):
-        sc = heap.load(args.scene, args.set)
-        out = Path(args.out) if args.out else DEFAULT_OUT / sc.name
-        result = heap.run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet, restart=args.restart)
-        if MPI.COMM_WORLD.rank == 0:
-            print(format_surface_table(result.summary))
-            print(f"outputs in {result.out_dir}")
-        return 0
-    sc = scene_mod.load(args.scene, args.set)
+    sc = fem.load_scene(args.scene, args.set)
     out = Path(args.out) if args.out else DEFAULT_OUT / sc.name
-    result = run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet, restart=args.restart)
+    result = fem.run(sc, out=out, overwrite=args.overwrite, progress=not args.quiet, restart=args.restart)
     if MPI.COMM_WORLD.rank == 0:
-        print(format_table(result.summary))
+        print(format_summary(result.summary))
         print(f"outputs in {result.out_dir}")
     return 0
 
@@ -193,13 +188,23 @@ def _g(v) -> str:
     return "–" if v is None else format(v, ".6g")
 
 
-def format_table(s: dict) -> str:
-    """The table of finite-element against analytic values that `fem run` prints."""
-    a, m = s.get("analytic"), s["measured"]
-    lines = [f"{s['scene']}: {s['scheme'].upper()}-P{s['degree']}, ts {s['ts']}, CFL {s['cfl']}, "
-             f"{s['cells']} cells, {s['steps']} steps, {s['ranks']} rank(s)",
-             f"model: velocity {s['model']['velocity']}, exchange {s['model']['exchange']}, R0 = {s['model']['R0']}, "
-             f"R_in = {s['model'].get('R_in', 0.0)}",
+def format_summary(s: dict) -> str:
+    """The table that `fem run` prints, from summary.json of either dimension: the common figures, then
+    the open cell's (finite elements against the analytic stages) or the table's."""
+    wing = s["open_cell"] if s["dimension"] == 1 else s["table"]
+    lines = _open_cell_lines(s, wing) if s["dimension"] == 1 else _table_lines(s, wing)
+    w = s["wall_s"]
+    state = "" if s["complete"] else f"; stopped at t = {s['t_reached']:.6g}" + (f" ({s['failure']})" if s["failure"] else "")
+    lines.append(f"wall time: setup {w['setup']:.2f} s, solve {w['solve']:.2f} s, total {w['total']:.2f} s{state}")
+    return "\n".join(lines)
+
+
+def _open_cell_lines(s: dict, c: dict) -> list[str]:
+    a, m = c.get("analytic"), c["measured"]
+    lines = [f"{s['scene']}: {c['scheme'].upper()}-P{c['degree']}, ts {c['ts']}, CFL {c['cfl']}, "
+             f"{c['cells']} cells, {s['steps']} steps, {s['ranks']} rank(s)",
+             f"model: velocity {c['model']['velocity']}, exchange {c['model']['exchange']}, R0 = {c['model']['R0']}, "
+             f"R_in = {c['model'].get('R_in', 0.0)}",
              f"{'quantity':<24}{'exact':>14}{'FE':>14}{'rel. diff':>12}"]
     if a:
         for name, fe, ref in (("R_max", m["R_max"], a["R_max"]), ("t_Qmax ~ t_exit", m["t_Qmax"], a["t_exit"])):
@@ -208,15 +213,18 @@ def format_table(s: dict) -> str:
     else:
         lines.append(f"{'R_max (at t, x)':<24}{'-':>14}{m['R_max']:>14.6g}   t = {m['t_R_max']:.5g}, x = {m['x_R_max']:.5g}")
         lines.append(f"{'t_Qmax':<24}{'-':>14}{_g(m['t_Qmax']):>14}")
-    lines.append(f"{'mass balance':<24}{'0':>14}{m['mass_balance']:>14.3e}")
+    lines.append(f"{'mass balance':<24}{'0':>14}{s['mass_balance']:>14.3e}")
     lines.append(f"{'min R':<24}{'≥ 0':>14}{m['R_min']:>14.3e}")
-    if s["errors"]:
+    if m["negative_mean_cells"]:
+        lines.append(f"{'positivity device':<24}{m['negative_mean_cells']:>10d} cell(s) with a negative mean; "
+                     f"{m['redistributed_mass']:.3e} of mass moved to the positive cells (the total kept)")
+    if c["errors"]:
         lines.append(f"{'t':>10} {'stage':>6} {'rel L1 R':>12} {'rel L1 h~':>12}")
-        for e in s["errors"]:
+        for e in c["errors"]:
             lines.append(f"{e['t']:>10.4f} {e['stage']:>6} {e['rel_l1_R']:>12.3e} {e['rel_l1_h_tilde']:>12.3e}")
     else:
         lines.append("no exact solution for this model: no error table (see the model-comparison report)")
-    res = s.get("resolution")
+    res = c.get("resolution")
     if res:
         diff = res.get("companion_difference") or {}
         edge = res.get("edge") or []
@@ -224,31 +232,28 @@ def format_table(s: dict) -> str:
                      + (f", every-other-vertex run differs by {max(diff.values()):.2%}" if diff else "")
                      + (f", edge offset ≤ {max(r['offset'] for r in edge):.3g}" if edge else "")
                      + (f"; about {res['cells_needed']} cells needed" if res["verdict"] != "resolved" else ""))
-    w = s["wall_s"]
-    lines.append(f"wall time: JIT {w['jit']:.2f} s, solve {w['solve']:.2f} s, total {w['total']:.2f} s")
-    return "\n".join(lines)
+    lines.append(f"compilation (JIT): {c['jit_s']:.2f} s")
+    return lines
 
 
-def format_surface_table(s: dict) -> str:
-    """The summary of a 2-D run that `fem run` prints."""
-    q = s["mesh_quality"]
-    lines = [f"{s['scene']}: 2-D heap, {s['triangles']} triangles (radius ratio ≥ {q['radius_ratio_min']:.2f}), "
-             f"{s['vertices']} vertices, {s['steps']} steps to t = {s['t_final']:.6g}",
-             f"{'mass balance (rel.)':<24}{s['mass_balance_rel']:>14.3e}",
-             f"{'min R':<24}{s['min_R']:>14.3e}",
-             f"{'poured':<24}{s['poured']:>14.6g}"]
-    for side, v in s["outflow"].items():
+def _table_lines(s: dict, t: dict) -> list[str]:
+    q = t["mesh_quality"]
+    lines = [f"{s['scene']}: 2-D heap, {t['triangles']} triangles (radius ratio ≥ {q['radius_ratio_min']:.2f}), "
+             f"{t['vertices']} vertices, {s['steps']} steps to t = {s['t_reached']:.6g}, {s['ranks']} rank(s)",
+             f"{'mass balance (rel.)':<24}{s['mass_balance']:>14.3e}",
+             f"{'min R':<24}{t['min_R']:>14.3e}",
+             f"{'poured':<24}{t['poured']:>14.6g}"]
+    for side, v in t["outflow"].items():
         lines.append(f"{'outflow ' + side:<24}{v:>14.6g}")
-    lines.append(f"wall time {s['wall_s']:.2f} s")
-    return "\n".join(lines)
+    return lines
 
 
 def _stability(args) -> int:
-    from .stability import run_suite
+    from fem.reports.stability import run_suite
 
     rows = run_suite(Path(args.out), args.only, args.quick)
     if _rank() == 0:
-        from .stability import markdown
+        from fem.reports.stability import markdown
 
         print(markdown(rows))
         print(f"wrote {args.out}/stability.csv, stability.md, stability.png")
@@ -256,15 +261,14 @@ def _stability(args) -> int:
 
 
 def _convergence(args, argv) -> int:
-    from . import convergence
-    from . import scene as scene_mod
-    from .errors import SceneError
-    from .methods import methods
+    from fem.reports import convergence
+    from fem.open_cell import scene as scene_mod
+    from fem.core.errors import SceneError
+    from fem.reports.methods import methods
 
     if args.repeat < 1:
         raise SceneError(f"--repeat must be ≥ 1, got {args.repeat}")
-    from . import heap
-    if heap.is_surface(scene_mod.read_toml(args.scene)):
+    if fem.is_table_scene(scene_mod.read_toml(args.scene)):
         return _convergence_2d(args, argv)
     sc = scene_mod.load(args.scene, args.set)
     chosen = methods(args.schemes.split(",") if args.schemes else None,
@@ -279,12 +283,13 @@ def _convergence(args, argv) -> int:
 
 
 def _convergence_2d(args, argv) -> int:
-    from . import convergence2d, heap
-    from .errors import SceneError
+    from fem.reports import convergence_table as convergence2d
+    from fem.table import scene as table_scene
+    from fem.core.errors import SceneError
 
     if args.until != "t_end":
         raise SceneError("--until is for 1-D scenes; a 2-D report measures t₁ and every output time")
-    sc = heap.load(args.scene, args.set)
+    sc = table_scene.load(args.scene, args.set)
     out = Path(args.out) if args.out else DEFAULT_OUT / f"{sc.name}-work-precision"
     info = convergence2d.run_report(sc, out, args.schemes.split(",") if args.schemes else None,
                                     _ints(args.cells, "--cells"), _ints(args.baseline_cells, "--baseline-cells"),
@@ -295,8 +300,19 @@ def _convergence_2d(args, argv) -> int:
     return 0
 
 
+def _keys(args) -> int:
+    from fem.reports import scene_keys
+
+    text = scene_keys.markdown()
+    if args.write:
+        Path(args.write).write_text(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
 def _sweep(args) -> int:
-    from .sweep import run_sweep
+    from fem.reports.sweep import run_sweep
 
     out = Path(args.out) if args.out else DEFAULT_OUT / Path(args.sweep).stem
     rows = run_sweep(args.sweep, out, args.overwrite)
@@ -314,10 +330,10 @@ def _sweep(args) -> int:
 
 
 def _view(args) -> int:
-    from . import view2d
-    from .view import render
+    from fem.table import view as view2d
+    from fem.open_cell.view import render
 
-    if view2d.is_surface_run(Path(args.folder)):
+    if view2d.is_table_run(Path(args.folder)):
         png = view2d.render(Path(args.folder), Path(args.png) if args.png else None,
                             animate=Path(args.animate) if args.animate else None, fps=args.fps)
         print(f"wrote {png}" + (f" and {args.animate}" if args.animate else ""))

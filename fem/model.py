@@ -30,7 +30,10 @@ layer dies out; it needs a seed layer R(x, 0) = R₀ > 0.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+from fem.core.errors import SceneError
 
 
 @dataclass(frozen=True)
@@ -184,3 +187,73 @@ def paper_cell(d: float = 1.0, gamma: float = 1.0, v_uh: float = 3.0,
                eta: float = 0.1, L: float = 1000.0) -> OpenCell:
     """The seed paper's case (v_uh = 3Γd, η = 0.1, L = 1000d) by default."""
     return OpenCell(Model(LinearVelocity(gamma, d), SaturatedExchange(v_uh), eta), L)
+
+
+# -- the [model] section of a scene file, for both dimensions --------------------------------
+@dataclass(frozen=True)
+class ModelSpec:
+    """The [model] section of a scene (either dimension); `build_model` turns it into a Model."""
+    exchange: str = "saturated"   # the exchange law: "saturated" or "interpolated" (needs xi_prime and a seed)
+    velocity: str = "linear"      # "linear" v = Γ(R+d), "constant" v = v0, or "power" v = Γd^(1−α)(R+d)^α
+    d: float = 1.0                # the grain size d (linear, power)
+    gamma: float = 1.0            # the shear rate Γ (linear, power)
+    v0: float = 3.0               # the constant velocity (constant)
+    alpha: float = 1.5            # the exponent α ≥ 0 (power)
+    xi_prime: float = 3.0         # the saturation length ξ' (interpolated); γ = v_uh/ξ'
+    v_uh: float = 3.0             # the uphill wave speed v_uh
+    eta: float = 0.1              # θ_max − θ_n (rad)
+
+
+MODEL_KEYS = {"linear": {"d", "gamma"}, "constant": {"v0"}, "power": {"d", "gamma", "alpha"},
+              "saturated": set(), "interpolated": {"xi_prime"}}
+
+
+def unused_model_keys(spec: ModelSpec, given) -> list[str]:
+    """The keys given in [model] that its velocity and exchange laws do not use."""
+    if spec.velocity not in MODEL_KEYS or spec.exchange not in MODEL_KEYS:
+        return []
+    needed = MODEL_KEYS[spec.velocity] | MODEL_KEYS[spec.exchange]
+    return sorted(set(given) - {"exchange", "velocity", "v_uh", "eta"} - needed)
+
+
+def check_model_spec(spec: ModelSpec) -> None:
+    """The checks of a [model] section's values (a SceneError names the first bad key)."""
+    m = spec
+    if m.exchange not in ("saturated", "interpolated"):
+        raise SceneError(f"model.exchange {m.exchange!r} is unknown; use 'saturated' or 'interpolated'")
+    if m.velocity not in ("linear", "constant", "power"):
+        raise SceneError(f"model.velocity {m.velocity!r} is unknown; use 'linear', 'constant' or 'power'")
+    for key in ("d", "gamma", "v0", "xi_prime", "v_uh"):
+        if getattr(m, key) <= 0:
+            raise SceneError(f"model.{key} must be > 0, got {getattr(m, key)}")
+    if m.alpha < 0:
+        raise SceneError(f"model.alpha must be ≥ 0, got {m.alpha}")
+    if not 0 < m.eta < math.pi / 2:
+        raise SceneError(f"model.eta must lie in (0, π/2), got {m.eta}")
+
+
+def model_spec_from_dict(raw: dict) -> ModelSpec:
+    """A checked ModelSpec from a scene file's [model] table (the keys of ModelSpec only)."""
+    from fem.core.scene_file import typed
+
+    known = {f.name: f for f in ModelSpec.__dataclass_fields__.values()}
+    bad = set(raw) - set(known)
+    if bad:
+        raise SceneError(f"unknown key(s) {sorted(bad)} in [model]; allowed: {sorted(known)}")
+    spec = ModelSpec(**{k: typed("model", k, v, known[k].type) for k, v in raw.items()})
+    unused = unused_model_keys(spec, raw)
+    if unused:
+        raise SceneError(f"model key(s) {unused} are not used by velocity = {spec.velocity!r} "
+                         f"with exchange = {spec.exchange!r}")
+    check_model_spec(spec)
+    return spec
+
+
+def build_model(spec: ModelSpec) -> Model:
+    """The Model of a [model] section."""
+    m = spec
+    velocity = {"linear": lambda: LinearVelocity(m.gamma, m.d),
+                "constant": lambda: ConstantVelocity(m.v0),
+                "power": lambda: PowerLawVelocity(m.gamma, m.d, m.alpha)}[m.velocity]()
+    exchange = SaturatedExchange(m.v_uh) if m.exchange == "saturated" else InterpolatedExchange(m.v_uh, m.xi_prime)
+    return Model(velocity, exchange, m.eta)

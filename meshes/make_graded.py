@@ -15,7 +15,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fem.meshing import graded_vertices  # noqa: E402
+from fem.open_cell.meshing import graded_vertices  # noqa: E402
 
 MESHES = {  # name: (cells, grading, refine_at)
     "graded_top_400": (400, 10.0, "top"),      # small cells at x = L, where R → 0 and bends most

@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+# the helper modules of the tests (tests/helpers: in-process runs, the fuzzer, the pvbatch scripts)
+sys.path.insert(0, str(REPO / "tests" / "helpers"))
 OPEN_CELL = REPO / "runs" / "open_cell.toml"
 
 # tests/cross_release compares this release with the other one, so it needs the other
@@ -27,7 +29,7 @@ def cli_env() -> dict:
 def run_cli(*args, ranks: int | None = None, timeout: float = 900) -> subprocess.CompletedProcess:
     """`fem ARGS` as a user runs it, capturing its output.
 
-    Serial calls run in this process (tests/in_process.py): a new interpreter costs 1.5-2 s of
+    Serial calls run in this process (tests/helpers/in_process.py): a new interpreter costs 1.5-2 s of
     MPI_Init and DOLFINx import, and the suite makes about 150 of them.  `ranks` runs
     `mpirun -n ranks python -m fem ARGS`.  Tests of the process itself (its exit under a signal,
     kill -9, its environment) start their own subprocesses.
@@ -45,7 +47,7 @@ def summary(folder: Path) -> dict:
 
 
 def small_scene(cells=100, family="dg", degree=1, ts="ssp", cfl=0.5, times=("0.5*t1", "t1"), L=1000.0, **model):
-    from fem import scene
+    from fem.open_cell import scene
 
     return scene.from_dict({"model": dict(model), "cell": {"L": L}, "mesh": {"cells": cells},
                             "scheme": {"family": family, "degree": degree, "ts": ts, "cfl": cfl},
@@ -55,3 +57,27 @@ def small_scene(cells=100, family="dg", degree=1, ts="ssp", cfl=0.5, times=("0.5
 @pytest.fixture
 def tmp_out(tmp_path):
     return tmp_path / "out"
+
+
+# -- the tiers: `./dev test --quick` deselects the tests marked slow (each ≥ 1 s on a 2-core VM) ----
+# module fixtures that are runs of a second or more: a test that needs one is slow too
+SLOW_FIXTURES = {"delivered", "reference_4000", "strips", "poured", "rain", "strip_ref", "strip_fv", "serial_run",
+                 "long_run", "open_cell_run"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark the tests that need a slow module fixture slow; then put the modules with the most slow tests
+    first, each kept whole: `./dev test` hands whole modules to its workers (pytest-xdist, --dist
+    loadscope, so that a module's fixtures are built once), and the longest modules first balance the
+    workers best."""
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())) and not item.get_closest_marker("slow"):
+            item.add_marker(pytest.mark.slow)
+    slow = {}
+    for item in items:
+        if item.get_closest_marker("slow"):
+            slow[item.module.__name__] = slow.get(item.module.__name__, 0) + 1
+    first = {}
+    for item in items:
+        first.setdefault(item.module.__name__, len(first))
+    items.sort(key=lambda item: (-slow.get(item.module.__name__, 0), first[item.module.__name__]))

@@ -74,7 +74,7 @@ BAD_SCENES = {
     "too many cells": scene_text(mesh="cells = 1099511627776"),
     "missing mesh file": scene_text(mesh='file = "nowhere.msh"'),
     "corrupt mesh file": scene_text(mesh='file = "corrupt.msh"'),
-    # found by the fuzzer (tests/fuzzing.py): a run that would never end, a cell naming no vertex
+    # found by the fuzzer (tests/helpers/fuzzing.py): a run that would never end, a cell naming no vertex
     "an output time beyond the step budget": scene_text(output='times = ["1e300"]'),
     "a mesh file whose cells name no vertex": scene_text(mesh='file = "bad_cells.xdmf"'),
 }
@@ -159,6 +159,7 @@ def test_bad_petsc_option(tmp_path):
     assert proc.returncode == 2 and len(lines) == 1 and "PETSc options" in lines[0], proc.stderr
 
 
+@pytest.mark.slow
 def test_bad_mesh_file_under_mpi_fails_cleanly(tmp_path):
     """Rank 0 reads the mesh: its error must reach every rank (no deadlock, one line)."""
     (tmp_path / "corrupt.msh").write_text("$MeshFormat\nnot a mesh\n")
@@ -171,8 +172,9 @@ def test_supg_inflow_condition_holds_only_at_the_boundary_node():
     """On a mesh refined by 1000 at x = L, R = 0 is imposed on the x = L node only."""
     from mpi4py import MPI
 
-    from fem import compat, meshing
-    from fem.discretisation import Discretisation
+    from fem.core import compat
+    from fem.open_cell import meshing
+    from fem.open_cell.discretisation import Discretisation
 
     sc = small_scene(cells=1000, family="supg", ts="cn")
     x = meshing.graded_vertices(sc.cell.L, 1000, 1000.0, "top")
@@ -183,15 +185,15 @@ def test_supg_inflow_condition_holds_only_at_the_boundary_node():
 def test_nan_is_caught_in_the_step_it_appears():
     from mpi4py import MPI
 
-    from fem import compat
-    from fem.discretisation import Discretisation
-    from fem.stepper import TimeStepper
+    from fem.core import compat
+    from fem.open_cell.discretisation import Discretisation
+    from fem.open_cell.cell_stepper import OpenCellStepper
 
     sc = small_scene(cells=20)
     mesh = compat.uniform_interval_mesh(MPI.COMM_WORLD, 20, sc.cell.L)
     disc = Discretisation(sc.open_cell(), mesh, sc.scheme, {})
     disc.set_initial()
-    stepper = TimeStepper(disc)
+    stepper = OpenCellStepper(disc)
     stepper.advance_to(1.0)
     steps = stepper.steps
     stepper.X.getArray()[disc.R_dofs[3]] = math.nan
@@ -219,14 +221,14 @@ def test_main_command_prints_the_table(tmp_path):
     proc = run_cli("run", OPEN_CELL, "--out", tmp_path / "o", *QUICK)
     assert proc.returncode == 0
     s = summary(tmp_path / "o")
-    assert f"{s['analytic']['R_max']:.6g}" in proc.stdout
-    assert f"{s['measured']['mass_balance']:.3e}" in proc.stdout
+    assert f"{s['open_cell']['analytic']['R_max']:.6g}" in proc.stdout
+    assert f"{s['mass_balance']:.3e}" in proc.stdout
 
 
 def test_graded_mesh_that_rounded_its_last_vertex_runs(tmp_path):
     """Found by the fuzzer: 20 cells graded by 2 ended at L·(1 − 1e-16), and the fused stage refused the
     mesh with a traceback.  The last vertex is now L exactly."""
-    from fem.meshing import graded_vertices
+    from fem.open_cell.meshing import graded_vertices
 
     for g in np.linspace(1.01, 5.0, 200):
         for n in (2, 7, 20, 50, 500):

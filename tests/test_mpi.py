@@ -5,7 +5,7 @@ import shutil
 import numpy as np
 import pytest
 
-from fem.fields import read_fields
+from fem.core.fields import read_fields
 from conftest import OPEN_CELL, run_cli, summary
 
 pytestmark = [pytest.mark.mpi, pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")]
@@ -20,6 +20,7 @@ CASES = {
 TIMES = ["--set", 'output.times=["0.5*t1", "t1", "t_exit", "t2", "t2 + 0.2*(t_end - t2)"]']
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_serial_equals_two_ranks(case, tmp_path):
     extra = list(CASES[case])
@@ -45,7 +46,7 @@ def test_serial_equals_two_ranks(case, tmp_path):
                 assert np.array_equal(u, v), (name, np.max(np.abs(u - v)))
             else:
                 assert np.max(np.abs(u - v)) <= 1e-10 * scale, (name, np.max(np.abs(u - v)), scale)
-    assert abs(s1["measured"]["mass_balance"] - s2["measured"]["mass_balance"]) <= 1e-10
+    assert abs(s1["mass_balance"] - s2["mass_balance"]) <= 1e-10
 
 
 # -- 2-D tables ------------------------------------------------------------------------------------
@@ -88,6 +89,7 @@ times = ["t1", "t2"]
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(SURFACE_SCENES))
 def test_a_2d_table_on_two_ranks_equals_one(case, tmp_path):
     """The same table, steps and fields on two ranks as on one, written in the same canonical order.
@@ -105,10 +107,10 @@ def test_a_2d_table_on_two_ranks_equals_one(case, tmp_path):
         runs[ranks or 1] = out
     s1, s2 = summary(runs[1]), summary(runs[2])
     assert (s1["ranks"], s2["ranks"]) == (1, 2)
-    assert (s1["steps"], s1["triangles"], s1["vertices"]) == (s2["steps"], s2["triangles"], s2["vertices"])
+    assert (s1["steps"], s1["table"]["triangles"], s1["table"]["vertices"]) == (s2["steps"], s2["table"]["triangles"], s2["table"]["vertices"])
     for out in runs.values():                    # the XDMF declares the triangles, not the R dofs
         xml = (out / "fields.xdmf").read_text()
-        assert f'NumberOfElements="{s1["triangles"]}"' in xml and f'Dimensions="{s1["vertices"]} 3"' in xml
+        assert f'NumberOfElements="{s1["table"]["triangles"]}"' in xml and f'Dimensions="{s1["table"]["vertices"]} 3"' in xml
     with h5py.File(runs[1] / "fields.h5") as a, h5py.File(runs[2] / "fields.h5") as b:
         assert np.array_equal(a["mesh/geometry"][()], b["mesh/geometry"][()])
         assert np.array_equal(a["mesh/topology"][()], b["mesh/topology"][()])
@@ -119,6 +121,6 @@ def test_a_2d_table_on_two_ranks_equals_one(case, tmp_path):
                 u, v = a[k][name][()], b[k][name][()]
                 scale = max(float(np.max(np.abs(u))), 1e-300)
                 assert np.max(np.abs(u - v)) <= 1e-12 * scale, (k, name, np.max(np.abs(u - v)) / scale)
-    for side, q in s1["outflow"].items():
-        assert abs(q - s2["outflow"][side]) <= 1e-12 * max(abs(q), 1e-300)
-    assert abs(s2["mass_balance_rel"]) <= 1e-10 and s2["min_R"] >= 0.0
+    for side, q in s1["table"]["outflow"].items():
+        assert abs(q - s2["table"]["outflow"][side]) <= 1e-12 * max(abs(q), 1e-300)
+    assert abs(s2["mass_balance"]) <= 1e-10 and s2["table"]["min_R"] >= 0.0

@@ -7,8 +7,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from fem import analytic
-from fem.run import run
+from fem.core import analytic
+from fem import run
 from conftest import REPO, cli_env, small_scene
 
 pytestmark = pytest.mark.skipif(shutil.which("pvbatch") is None, reason="pvbatch (python3-paraview) missing")
@@ -20,33 +20,35 @@ def test_pvbatch_reads_the_fields(tmp_path):
     r = run(sc, out=out)
     cell = sc.open_cell()
     k = 1
-    from fem.fields import read_fields
+    from fem.core.fields import read_fields
 
     x = read_fields(out)["x"].reshape(-1)
     exact = analytic.h_tilde(cell, x, r.times[k])
     (tmp_path / "expected.json").write_text(json.dumps(
         {"times": r.times, "frame": k, "x": x.tolist(), "h_tilde": np.asarray(exact).tolist()}))
-    proc = subprocess.run(["pvbatch", str(REPO / "tests" / "paraview_check.py"), str(out),
+    proc = subprocess.run(["pvbatch", str(REPO / "tests" / "helpers" / "paraview_check.py"), str(out),
                            str(tmp_path / "expected.json")], env=cli_env(), capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "paraview ok" in proc.stdout
 
 
+@pytest.mark.slow
 def test_pvbatch_renders_a_2d_heap(tmp_path):
     """ParaView opens a 2-D run (h on the vertices, R, |∇h| and Q(R)s on the triangles), finds the
     arrays equal to fields.h5, and renders h warped by scalar, coloured by R: the image holds the
     coloured heap (not just the background)."""
-    from fem import heap
+    from fem.table import scene as table_scene
+    from fem.table import run as heap
 
     out = tmp_path / "cone"
-    sc = heap.from_dict({"model": {"theta_n": 0.5}, "table": {"shape": "disc", "size": [30.0], "cell_size": 3.0},
+    sc = table_scene.from_dict({"model": {"theta_n": 0.5}, "table": {"shape": "disc", "size": [30.0], "cell_size": 3.0},
                          "heap": {"h0": "theta_max * delta"}, "output": {"times": ["0.5*t1", "t1"]}}, name="cone")
     heap.run(sc, out=out)
     png = tmp_path / "heap.png"
     # rendering needs an X server: a virtual one of our own (Xvfb, from ./dev's packages)
     for attempt in range(3):
-        proc = _pvbatch_on_a_virtual_display(["pvbatch", str(REPO / "tests" / "paraview_surface.py"), str(out),
+        proc = _pvbatch_on_a_virtual_display(["pvbatch", str(REPO / "tests" / "helpers" / "paraview_table.py"), str(out),
                                               str(png)])
         if "bad X server connection" not in proc.stderr:
             break                      # (a display that refused pvbatch is the VM's, not fem's: retried)

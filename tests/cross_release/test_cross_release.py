@@ -20,7 +20,7 @@ import sys
 import numpy as np
 import pytest
 
-from fem.fields import read_fields
+from fem.core.fields import read_fields
 from conftest import OPEN_CELL, REPO, cli_env, run_cli, summary
 
 WORK = REPO / "results" / "cross_release"       # git-ignored; the root sees it at /fem/results/...
@@ -88,11 +88,11 @@ def test_same_fields_on_both_releases(scheme, work):
     sa, sb = summary(here), summary(there)
     (work / f"{scheme}-difference.json").write_text(json.dumps(
         {"fields": diff, "steps": [sa["steps"], sb["steps"]],
-         "mass_balance": [sa["measured"]["mass_balance"], sb["measured"]["mass_balance"]]}, indent=1))
+         "mass_balance": [sa["mass_balance"], sb["mass_balance"]]}, indent=1))
     sys.stderr.write(f"{scheme}: largest relative field difference between releases {diff}\n")
     assert sa["steps"] == sb["steps"]
     assert max(diff.values()) <= CROSS_RTOL, diff
-    assert sb["measured"]["mass_balance"] == pytest.approx(sa["measured"]["mass_balance"], rel=1e-9, abs=1e-14)
+    assert sb["mass_balance"] == pytest.approx(sa["mass_balance"], rel=1e-9, abs=1e-14)
 
 
 @pytest.mark.parametrize("direction", ["here-to-there", "there-to-here"])
@@ -115,4 +115,4 @@ def test_checkpoint_travels(scheme, direction, work):
         assert max(diff.values()) <= CROSS_RTOL, (reference, diff)
     s_cont, s_ref = summary(d / "continued"), summary(d / "full-second")
     assert s_cont["steps"] == s_ref["steps"]
-    assert s_cont["measured"]["mass_balance"] == pytest.approx(s_ref["measured"]["mass_balance"], rel=1e-9, abs=1e-14)
+    assert s_cont["mass_balance"] == pytest.approx(s_ref["mass_balance"], rel=1e-9, abs=1e-14)

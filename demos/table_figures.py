@@ -1,0 +1,167 @@
+"""The 2-D verification figures of docs/2d.md: the strip at three angles and its ladder, the cone
+against its radial reduction, the poured disc's equilibrium, and the two delivered scenes.
+
+    .venv/bin/python demos/table_figures.py [--out results/table_figures] [--quick]
+
+Writes figures.json, strip.csv, cone.csv, rain.csv and table_figures.png (about 12 minutes on 2 cores;
+--quick: the small cases only, about 4 minutes).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fem.table import exact as exact2d, run as heap
+from fem.table import scene as table_scene
+from fem.table import stepper as table_stepper
+from fem.core import output as io
+
+log = logging.getLogger("table_figures")
+REPO = Path(__file__).resolve().parent.parent
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="results/table_figures")
+    p.add_argument("--quick", action="store_true")
+    args = p.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    figures: dict = {}
+
+    strip_rows = []
+    for angle in (0.0, 30.0, 45.0):
+        for cell in ((2.5, 1.77, 1.25) if angle == 30.0 else (1.25,)):
+            for degree in ((0, 1) if (angle == 30.0 and cell == 1.25) else (0,)):
+                t0 = time.perf_counter()
+                r, err = exact2d.strip_errors(exact2d.strip_scene(angle, cell, degree))
+                strip_rows.append({"angle": angle, "cell": cell, "degree": degree, "triangles": r.summary["table"]["triangles"],
+                                   "steps": r.summary["steps"], "wall_s": time.perf_counter() - t0,
+                                   "rel_l1_R_t1": err[0, 0], "rel_l1_R_t2": err[1, 0],
+                                   "rel_l1_h_t1": err[0, 1], "rel_l1_h_t2": err[1, 1],
+                                   "mass_balance": r.summary["mass_balance"], "min_R": r.summary["table"]["min_R"]})
+                log.info("strip %s", strip_rows[-1])
+    io.write_table(out, "strip", strip_rows)
+    ladder = [row for row in strip_rows if row["angle"] == 30.0 and row["degree"] == 0]
+    figures["strip_rate_t1"] = float(np.polyfit(np.log([r["cell"] for r in ladder]),
+                                                np.log([r["rel_l1_R_t1"] for r in ladder]), 1)[0])
+
+    cone_rows = []
+    cone_ladders = {0: (3.0, 2.12, 1.5), 1: (2.12, 1.5) if args.quick else (2.12, 1.5, 1.06)}
+    for degree, cells in cone_ladders.items():
+        for cell in cells:
+            t0 = time.perf_counter()
+            r, ref, errs, eh = exact2d.cone_errors(exact2d.cone_scene(cell, degree))
+            cone_rows.append({"cell": cell, "degree": degree, "triangles": r.summary["table"]["triangles"],
+                              "steps": r.summary["steps"], "wall_s": time.perf_counter() - t0,
+                              **{f"rel_l1_R_{k}": e for k, e in enumerate(errs)},
+                              "rel_l1_h_last": eh, "mass_balance": r.summary["mass_balance"]})
+            log.info("cone %s", cone_rows[-1])
+            cone_last = (r, ref, cell)                    # the pictured cone: DG-P1, the finest cell
+    io.write_table(out, "cone", cone_rows)
+    figures["cone_times"] = [float(t) for t in r.times]
+    for degree in cone_ladders:
+        rows = [c for c in cone_rows if c["degree"] == degree]
+        figures[f"cone_rates_dg{degree}"] = [float(np.polyfit(np.log([c["cell"] for c in rows]),
+                                                              np.log([c[f"rel_l1_R_{k}"] for c in rows]), 1)[0])
+                                             for k in range(len(r.times))]
+
+    rain_rows = []
+    for cell in ((2.0,) if args.quick else (2.0, 1.41, 1.0)):
+        t0 = time.perf_counter()
+        res = heap.run(exact2d.rain_scene(cell=cell))
+        rain_rows.append({"cell": cell, "triangles": res.summary["table"]["triangles"], "steps": res.summary["steps"],
+                          "wall_s": time.perf_counter() - t0, **exact2d.rain_equilibrium(res),
+                          "mass_balance": res.summary["mass_balance"]})
+        log.info("rain %s", rain_rows[-1])
+    io.write_table(out, "rain", rain_rows)
+    figures["rain_well_balanced"] = exact2d.equilibrium_drift(
+        heap.run(exact2d.rain_scene()), duration=20.0)                 # L/(Γd), L = 20 d
+    res = heap.run(exact2d.poured_scene())
+    figures["poured_small"] = exact2d.poured_equilibrium(res, source_radius=4.0)
+    figures["poured_well_balanced"] = exact2d.equilibrium_drift(res, duration=20.0)
+    figures["poured_exact_start"] = _exact_start(res)
+    log.info("well-balanced: rain %s, poured %s, from the exact state %s", figures["rain_well_balanced"],
+             figures["poured_well_balanced"], figures["poured_exact_start"])
+
+    if not args.quick:
+        for name in ("cone", "pour_disc"):
+            sc = table_scene.load(REPO / "runs" / f"{name}.toml")
+            t0 = time.perf_counter()
+            res = heap.run(sc)
+            s = res.summary
+            figures[f"scene_{name}"] = {"triangles": s["table"]["triangles"], "steps": s["steps"],
+                                        "wall_s": time.perf_counter() - t0, "mass_balance": s["mass_balance"],
+                                        "min_R": s["table"]["min_R"], "outflow": s["table"]["outflow"],
+                                        "t_final": s["t_reached"]}
+            if name == "pour_disc":
+                figures["pour_equilibrium"] = exact2d.poured_equilibrium(res, source_radius=6.0)
+                figures["pour_well_balanced"] = exact2d.equilibrium_drift(res, duration=50.0)
+            log.info("%s %s", name, figures[f"scene_{name}"])
+    io.write_json(out / "figures.json", figures)
+    _plot(out, strip_rows, cone_rows, cone_last)
+    log.info("wrote %s", out)
+
+
+def _exact_start(res) -> dict:
+    """The poured disc started at the exact equilibrium, run for L/(Γd): its distance to the scheme's
+    equilibrium (where `res` ended) at the start and at the end."""
+    sc, surf = res.scene, res.surface
+    h0, R0 = exact2d.poured_exact_state(surf, sc, source_radius=4.0)
+    st = table_stepper.TableStepper(surf, h0, R0, sc.scheme.step_fraction)
+    st.advance_to(sc.table.size[0])
+    h, R, _ = st.state
+    h_eq, R_eq = res.frames["h"][-1], surf.cell_means(res.frames["R"][-1])
+    d_h = [exact2d.rel_l1(surf.lumped, x, h_eq) for x in (h0, h)]
+    d_R = [exact2d.rel_l1(surf.areas_cell, surf.cell_means(x), R_eq) for x in (R0, R)]
+    return {"h_start": d_h[0], "h_end": d_h[1], "R_start": d_R[0], "R_end": d_R[1]}
+
+
+def _plot(out: Path, strip_rows, cone_rows, cone_last) -> None:
+    plt = io.pyplot()
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.8), layout="constrained")
+    ladder = [r for r in strip_rows if r["angle"] == 30.0 and r["degree"] == 0]
+    ax[0].loglog([r["cell"] for r in ladder], [r["rel_l1_R_t1"] for r in ladder], "o-", label="strip 30°, R at t1")
+    for degree, mark in ((0, "s"), (1, "^")):
+        rows = [c for c in cone_rows if c["degree"] == degree]
+        ax[0].loglog([c["cell"] for c in rows], [c["rel_l1_R_1"] for c in rows], mark + "-",
+                     label=f"cone DG-P{degree}, R at t1")
+        ax[0].loglog([c["cell"] for c in rows], [c["rel_l1_R_3"] for c in rows], mark + "--",
+                     label=f"cone DG-P{degree}, R at t2 + (t_end − t2)/4")
+    ax[0].axhline(0.02, color="grey", ls=":", label="2%")
+    ax[0].set_xlabel("cell size [d]")
+    ax[0].set_ylabel("rel. L1 error")
+    ax[0].legend()
+    ax[0].set_title("convergence (P1 h; the strip with DG-P0 R)")
+    r, ref, cell = cone_last
+    surf = r.surface
+    c = surf.X[surf.cells_h].mean(axis=1)
+    rc = np.hypot(c[:, 0], c[:, 1])
+    for k, t in enumerate(r.times):
+        line, = ax[1].plot(0.5 * (ref.edges[1:] + ref.edges[:-1]), ref.R[k], lw=1.2)
+        ax[1].plot(rc[::7], surf.cell_means(r.frames["R"][k])[::7], ".", ms=2, color=line.get_color(),
+                   label=f"t = {t:.3g}")
+    ax[1].set_xlabel("r [d]")
+    ax[1].set_ylabel("R [d]")
+    ax[1].set_title(f"cone (DG-P1, cell {cell:g} d): triangles (dots), radial reduction (lines)")
+    ax[1].legend(fontsize=8)
+    t = np.asarray(r.outflow_t)
+    q = np.asarray(r.outflow_q)[:, 0]
+    ax[2].plot(t[1:], np.diff(q) / np.diff(t), label="2-D, d(outflow)/dt")
+    ax[2].plot(ref.outflow_t, ref.outflow_rate, label="radial reduction, 2πL Q(R(L))")
+    ax[2].set_xlabel("t [1/Γ]")
+    ax[2].set_ylabel("outflow rate [d²Γ]")
+    ax[2].legend()
+    ax[2].set_title("cone: the outflow over the rim")
+    fig.savefig(out / "table_figures.png", dpi=90)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""The table's stepper: fem.core.stepping.Stepper over the state (h, R, the cumulative outflow of each
+open side), with its post-step control (the DG-P1 limiter, the records, the step bound)."""
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+from fem.core import stepping
+from fem.core.errors import SolverError
+
+
+class TableControl:
+    """The table's post-step objects (fem.core.stepping): the vertex-based limiter of a DG-P1 layer (a
+    device: it runs before the scan), the record of min R and of the outflow rows, and the step
+    Δt = step_fraction × (the SSP coefficient) × the forward-Euler bound of both monotone parts."""
+
+    def __init__(self, st: "TableStepper"):
+        self.st = st
+
+    def scan(self, step) -> tuple[bool, tuple]:
+        st = self.st
+        nh, nR = st.nh, st.nR
+        R = step.state[nh:nh + nR]
+        st.surf.limit(R)
+        # a flag, not the minimum: a NaN on one rank would drop out of a MIN reduction
+        finite = bool(np.isfinite(float(step.state[:nh].sum())) and np.isfinite(float(R.sum())))
+        return finite, (-float(R.min(initial=0.0)), max(float(np.max(R, initial=0.0)), 0.0))
+
+    def after_step(self, step, maxima: tuple) -> float:
+        st = self.st
+        neg_min, R_top = maxima
+        st.min_R = min(st.min_R, -float(neg_min))
+        for record in st.records:
+            record(st)
+        return self.dt(float(R_top))
+
+    def dt(self, R_top: float) -> float:
+        st = self.st
+        return st.step_fraction * st.ssp * st.surf.stable_dt_at(R_top)
+
+
+class TableStepper(stepping.Stepper):
+    """The table's TS (SSP Runge–Kutta, rks3 with 4 stages unless the PETSc options name another) on
+    `fem.core.stepping.Stepper`, over the state (h, R, cumulative outflow of each open side): the owned
+    vertices and triangles of each rank, the outflow on rank 0.  `records` are called after every
+    accepted step with the stepper."""
+
+    def __init__(self, surf, h0, R0, step_fraction: float, progress=None, stop_flag=None, records=()):
+        from petsc4py import PETSc
+
+        super().__init__(surf.comm, progress, stop_flag)
+        self.surf, self.step_fraction, self.records = surf, step_fraction, list(records)
+        self.nh, self.nR = surf.nh, surf.nR
+        self.nq = len(surf.sides.open_tags) if self.comm.rank == 0 else 0
+        n = self.nh + self.nR + self.nq
+        self.X = PETSc.Vec().createMPI((n, PETSc.DECIDE), comm=self.comm)
+        x = self.X.getArray()
+        x[: self.nh], x[self.nh: self.nh + self.nR], x[self.nh + self.nR:] = h0[: self.nh], R0[: self.nR], 0.0
+        self.F = self.X.duplicate()
+        self.ts.setType("ssp")
+        stepping.ssp_defaults()
+        self.ts.setRHSFunction(self._rhs, self.F)
+        self.control = TableControl(self)
+        self.start(self.control, stepping.FiniteGuard(
+            {"h": slice(0, self.nh), "R": slice(self.nh, self.nh + self.nR)}, self.comm))
+        if self.ts.getType() != "ssp":
+            raise SolverError(f"PETSc option -ts_type {self.ts.getType()} is not available for a 2-D scene: "
+                              "its stepper is explicit SSP Runge–Kutta (-ts_ssp_type, -ts_ssp_nstages)")
+        self.ssp = stepping.ssp_coefficient()
+        if self.ssp <= 0:
+            raise SolverError("the SSP method chosen by the PETSc options has no known SSP coefficient")
+        self.min_R = self.comm.allreduce(float(np.min(R0[: self.nR], initial=0.0)), op=MPI.MIN)
+        self.dt_next = self._dt_of_state()
+
+    def _dt_of_state(self) -> float:
+        R = self.state[1]
+        R_top = self.comm.allreduce(max(float(np.max(R, initial=0.0)), 0.0), op=MPI.MAX)
+        return self.control.dt(R_top)
+
+    def _rhs(self, ts, t, X, F) -> None:
+        x = X.getArray(readonly=True)
+        f = F.getArray()
+        nh, nR = self.nh, self.nR
+        self.surf.rates(t, x[:nh], x[nh:nh + nR], f[:nh], f[nh:nh + nR], f[nh + nR:])
+
+    @property
+    def state(self):
+        """(h, R, outflow): the owned entries (the outflow on rank 0; empty elsewhere)."""
+        x = self.X.getArray(readonly=True)
+        nh, nR = self.nh, self.nR
+        return x[:nh], x[nh:nh + nR], x[nh + nR:]
+
+    def resume(self, h, R, outflow, t: float, steps: int, min_R: float) -> None:
+        """Continue from a checkpoint: the state (owned entries; the outflow on rank 0), time and step count."""
+        x = self.X.getArray()
+        x[: self.nh], x[self.nh: self.nh + self.nR] = h[: self.nh], R[: self.nR]
+        if self.nq:
+            x[self.nh + self.nR:] = outflow
+        self.min_R = float(min_R)
+        self.resume_at(float(t), int(steps), self._dt_of_state())
+
+    def outflow(self) -> np.ndarray:
+        """The cumulative outflow of every open side, on every rank."""
+        return np.asarray(self.comm.bcast(np.array(self.state[2]), root=0))

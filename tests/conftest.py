@@ -19,6 +19,7 @@ OPEN_CELL = REPO / "runs" / "open_cell.toml"
 collect_ignore = [] if os.environ.get("FEM_CROSS_RELEASE") == "1" else ["cross_release"]
 
 
+
 def cli_env() -> dict:
     env = dict(os.environ)
     env.update(OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",

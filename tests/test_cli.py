@@ -159,6 +159,7 @@ def test_bad_petsc_option(tmp_path):
     assert proc.returncode == 2 and len(lines) == 1 and "PETSc options" in lines[0], proc.stderr
 
 
+@pytest.mark.mpi
 @pytest.mark.slow
 def test_bad_mesh_file_under_mpi_fails_cleanly(tmp_path):
     """Rank 0 reads the mesh: its error must reach every rank (no deadlock, one line)."""

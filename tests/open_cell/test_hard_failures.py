@@ -259,6 +259,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.mpi
 @pytest.mark.slow
 def test_killing_one_rank_ends_the_other_and_marks_nothing_complete(tmp_path):
     """SIGKILL to one rank of a 2-rank run: the whole run ends within 60 s with a non-zero status and

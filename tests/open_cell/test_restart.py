@@ -34,6 +34,7 @@ def assert_same_run(a, b, rtol=1e-13):
     assert ta.shape == tb.shape and np.allclose(ta, tb, rtol=1e-12, atol=1e-12 * ta[:, 1].max())
 
 
+@pytest.mark.mpi
 @pytest.mark.slow
 @pytest.mark.parametrize("ranks", [None, 2])
 @pytest.mark.parametrize("scheme", list(SCHEMES))
@@ -49,6 +50,7 @@ def test_restart_equals_an_uninterrupted_run(scheme, ranks, tmp_path):
     assert_same_run(tmp_path / "full", tmp_path / "rest")
 
 
+@pytest.mark.mpi
 @pytest.mark.slow
 def test_restart_on_two_ranks_from_a_serial_checkpoint(tmp_path):
     assert run_cli("run", OPEN_CELL, *SMALL, "--set", FULL, "--out", tmp_path / "full").returncode == 0

@@ -307,6 +307,7 @@ def test_malformed_spacetime_file_is_one_error_line(tmp_path):
     assert one_error_line(proc) and "spacetime.h5" in proc.stderr, proc.stderr
 
 
+@pytest.mark.mpi
 @pytest.mark.slow
 @pytest.mark.parametrize("ranks", [None, 2])
 def test_a_checkpoint_with_broken_spacetime_rows_is_refused(ranks, tmp_path):

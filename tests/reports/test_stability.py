@@ -73,6 +73,7 @@ def _rows(folder):
         return {r["case"]: r for r in csv.DictReader(fh)}
 
 
+@pytest.mark.mpi
 @pytest.mark.slow
 def test_suite_on_two_ranks_gives_the_serial_verdicts(tmp_path):
     """`mpirun -n 2 fem stability`: every verdict equals the serial one; for explicit DG the figures

@@ -66,6 +66,9 @@ def _parser() -> argparse.ArgumentParser:
                                                      "space–time rows: FILE.gif, or FILE.mp4 (needs ffmpeg)")
     v.add_argument("--fps", type=float, default=20.0, help="frames per second of --animate (default 20)")
     v.add_argument("--window", action="store_true", help="also open a window (needs a display)")
+    v.add_argument("--heaps", metavar="DIR", nargs="?", const="", default=None,
+                   help="(2-D runs) also render the heap at each output time in 3-D with pyvista: "
+                        "DIR/heap_K.png and DIR/heaps.gif (default FOLDER/heaps)"), 
     k = sub.add_parser("keys", help="print the scene-key reference of both dimensions (markdown), from the "
                                     "dataclasses that read scene files")
     k.add_argument("--write", metavar="FILE", help="write it to FILE (docs/scene_keys.md) instead")
@@ -337,7 +340,16 @@ def _view(args) -> int:
         png = view2d.render(Path(args.folder), Path(args.png) if args.png else None,
                             animate=Path(args.animate) if args.animate else None, fps=args.fps)
         print(f"wrote {png}" + (f" and {args.animate}" if args.animate else ""))
+        if args.heaps is not None:
+            from fem.table.view_heaps import render_heaps
+
+            written = render_heaps(Path(args.folder), Path(args.heaps) if args.heaps else None)
+            print(f"wrote {len(written) - 1} heap pictures and {written[-1]}")
         return 0
+    if args.heaps is not None:
+        from fem.core.errors import SceneError
+
+        raise SceneError("--heaps draws the heap of a 2-D run; this folder holds a 1-D run")
 
     view = render(Path(args.folder), Path(args.png) if args.png else None, window=args.window,
                   animate=Path(args.animate) if args.animate else None, fps=args.fps)

@@ -32,7 +32,7 @@ WINGS = {1: "open_cell", 2: "table"}
 
 def summary_of_run(scene: str, dimension: int, ranks: int, steps: int, t_reached: float, wall: tuple,
                    mass_balance: float, stop, failed: bool, restart, details: dict) -> dict:
-    """summary.json, one schema for both dimensions (docs/outputs.md).  The common keys first: the scene,
+    """summary.json, one schema for both dimensions (docs/scenes.md, "Outputs").  The common keys first: the scene,
     `dimension`, ranks, steps, `t_reached`, `wall_s` = {setup, solve, total} (seconds; setup is all
     but the time loop), the relative `mass_balance`, `complete`, `failure` (a solver failure's
     message, else null) and `restarted_from`; then what belongs to one dimension, under its wing's

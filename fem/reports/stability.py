@@ -2,7 +2,7 @@
 with a clear reason — never silent garbage.
 
 Every 1-D case is the paper's open cell (runs/open_cell.toml: DG-P1, SSP-RK3, CFL 0.5, 500
-cells) with a few values changed; the 2-D cases (`SURFACE_CASES`, any number of ranks) are small tables with
+cells) with a few values changed; the 2-D cases (`TABLE_CASES`, any number of ranks) are small tables with
 the paper's saturated model: an L-shape's re-entrant corner, a valley, a wall, a steep heap and
 a tiny d, each judged by its balance, its sign and finite fields.  For each case the table has the verdict, the largest
 CFL met, min R, the mass-balance error, the largest frame error against the exact
@@ -95,7 +95,7 @@ def _table_model(**changes) -> dict:
     return {"exchange": "saturated", "velocity": "linear", "v_uh": 3.0, "eta": 0.1, "theta_n": 0.5, **changes}
 
 
-SURFACE_CASES = (
+TABLE_CASES = (
     TableCase("2d-lshape-corner", "L-shaped open table: the flux concentrates at the re-entrant corner",
                 {"shape": "lshape", "size": [60.0], "cell_size": 3.0}),
     TableCase("2d-valley", "a valley between two heaps (ridges at |x| = 30, the valley at x = 0)",
@@ -216,7 +216,7 @@ def run_suite(out: Path, only: list[str] | None = None, quick: bool = False, com
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD if comm is None else comm
-    every = CASES + SURFACE_CASES
+    every = CASES + TABLE_CASES
     cases = [c for c in every if (not only or c.name in only) and not (quick and c.long)]
     unknown = set(only or ()) - {c.name for c in every}
     if unknown:

@@ -1,9 +1,8 @@
 """`fem view DIR` for a 2-D run: the heap and its rolling layer, from fields.h5 and outflow.csv.
 
 Top left, a map of R over the table at the output time of the thickest layer, with contours
-of h; top right,
-the outflow rate of every open side against time; below, the heap h(x, y) as a 3-D surface
-at each output time (up to six), coloured by R.  With `animate`, the map of R with the
+of h; top right, the outflow rate of every open side against time; below, the heap h(x, y) as
+a 3-D surface at each output time (up to six, three a row), coloured by R with one colour bar.  With `animate`, the map of R with the
 contours of h over the output times.  DOLFINx is not imported.
 """
 from __future__ import annotations
@@ -72,14 +71,31 @@ def read_outflow(folder: Path) -> tuple[np.ndarray, dict]:
 def render(folder: Path, png: Path | None = None, animate: Path | None = None, fps: float = 5.0) -> Path:
     """Draw the 2-D run in `folder` into png (default folder/view.png)."""
     folder = Path(folder)
+    plt = io.pyplot()
+    fig, fr, tri = figure(folder)
+    png = Path(png) if png is not None else folder / "view.png"
+    try:
+        fig.savefig(png)
+    except (OSError, ValueError) as exc:
+        raise SceneError(f"cannot write {png}: {getattr(exc, 'strerror', None) or exc}") from None
+    finally:
+        plt.close(fig)
+    if animate is not None:
+        write_animation(fr, tri, Path(animate), fps)
+    return png
+
+
+def figure(folder: Path):
+    """(the matplotlib figure of a 2-D run, its frames, their triangulation)."""
     fr = read_frames(folder)
     plt = io.pyplot()
     import matplotlib.tri as mtri
 
     tri = mtri.Triangulation(fr.x[:, 0], fr.x[:, 1], fr.triangles)
     k_show = np.unique(np.linspace(0, len(fr.times) - 1, min(MAX_SURFACES, len(fr.times))).round().astype(int))
-    fig = plt.figure(figsize=(15, 10), dpi=90, layout="constrained")
-    grid = fig.add_gridspec(2, len(k_show), height_ratios=[1.2, 1.0])
+    rows = 1 + (len(k_show) + 2) // 3                # the map and the outflow, then the surfaces, three a row
+    fig = plt.figure(figsize=(15, 5.5 + 4.2 * (rows - 1)), dpi=90, layout="constrained")
+    grid = fig.add_gridspec(rows, 3, height_ratios=[1.3] + [1.0] * (rows - 1))
     top = grid[0, :].subgridspec(1, 2, width_ratios=[1.0, 1.2])
     ax_map = fig.add_subplot(top[0, 0])
     busiest = int(np.argmax([float(np.max(R, initial=0.0)) for R in fr.R]))   # the frame of the thickest layer
@@ -96,28 +112,29 @@ def render(folder: Path, png: Path | None = None, animate: Path | None = None, f
     hmax = max(float(np.max(h)) for h in fr.h) or 1.0
     Rmax = max(float(np.max(R)) for R in fr.R) or 1.0
     import matplotlib.cm as cm
+    from matplotlib.colors import Normalize
 
+    span = max(float(np.ptp(fr.x[:, 0])), float(np.ptp(fr.x[:, 1])), 1e-300)
+    # the heap at its true slope, raised to a third of the table's width where it is flatter
+    height = min(max(hmax / span, 1.0 / 3.0), 1.0)
+    surfaces = []
     for col, k in enumerate(k_show):
-        ax = fig.add_subplot(grid[1, col], projection="3d")
+        ax = fig.add_subplot(grid[1 + col // 3, col % 3], projection="3d")
         colours = cm.viridis(np.clip(fr.R[k] / Rmax, 0, 1))
         surf = ax.plot_trisurf(tri, fr.h[k], linewidth=0.0, antialiased=False, shade=False)
         surf.set_facecolor(colours)
         ax.set_zlim(0, hmax)
-        ax.set_title(f"t = {fr.times[k]:.4g}", fontsize=9)
+        ax.set_box_aspect((np.ptp(fr.x[:, 0]) / span, np.ptp(fr.x[:, 1]) / span, height), zoom=1.6)
+        ax.view_init(elev=28, azim=-60)
+        ax.set_title(f"t = {fr.times[k]:.4g}", fontsize=10, y=0.92)
         ax.set_axis_off()
+        surfaces.append(ax)
+    bar = cm.ScalarMappable(norm=Normalize(0.0, Rmax), cmap="viridis")
+    fig.colorbar(bar, ax=surfaces, label="R [d] (the colour of the heaps h)", shrink=0.8, pad=0.01)
     summary = json.loads((folder / "summary.json").read_text())
     fig.suptitle(f"{summary.get('scene', folder.name)}: {summary['table']['triangles']} triangles, "
-                 f"mass balance {summary['mass_balance']:.1e}   (below: h coloured by R, 0…{Rmax:.3g} d)")
-    png = Path(png) if png is not None else folder / "view.png"
-    try:
-        fig.savefig(png)
-    except (OSError, ValueError) as exc:
-        raise SceneError(f"cannot write {png}: {getattr(exc, 'strerror', None) or exc}") from None
-    finally:
-        plt.close(fig)
-    if animate is not None:
-        write_animation(fr, tri, Path(animate), fps)
-    return png
+                 f"mass balance {summary['mass_balance']:.1e}   (below: the heap h at the output times, coloured by R)")
+    return fig, fr, tri
 
 
 def _draw_map(fig, ax, tri, fr: Frames, k: int) -> None:

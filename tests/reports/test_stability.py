@@ -102,7 +102,7 @@ def test_suite_on_two_ranks_gives_the_serial_verdicts(tmp_path):
 def test_2d_cases_are_stable(tmp_path):
     """The quick 2-D cases (the L-shape's re-entrant corner, a valley, a wall, a steep heap): finished,
     finite, h and R ≥ 0, mass balance ≤ 1e-10."""
-    names = [c.name for c in stability.SURFACE_CASES if not c.long]
+    names = [c.name for c in stability.TABLE_CASES if not c.long]
     assert len(names) == 4
     rows = stability.run_suite(tmp_path, only=names)
     for r in rows:

@@ -216,6 +216,14 @@ def unused_model_keys(spec: ModelSpec, given) -> list[str]:
     return sorted(set(given) - {"exchange", "velocity", "v_uh", "eta"} - needed)
 
 
+def refuse_unused_model_keys(spec: ModelSpec, given) -> None:
+    """A SceneError naming the [model] keys that its laws do not use (a key given for nothing)."""
+    unused = unused_model_keys(spec, given)
+    if unused:
+        raise SceneError(f"model key(s) {unused} are not used by velocity = {spec.velocity!r} "
+                         f"with exchange = {spec.exchange!r}")
+
+
 def check_model_spec(spec: ModelSpec) -> None:
     """The checks of a [model] section's values (a SceneError names the first bad key)."""
     m = spec
@@ -234,17 +242,10 @@ def check_model_spec(spec: ModelSpec) -> None:
 
 def model_spec_from_dict(raw: dict) -> ModelSpec:
     """A checked ModelSpec from a scene file's [model] table (the keys of ModelSpec only)."""
-    from fem.core.scene_file import typed
+    from fem.core.scene_file import section
 
-    known = {f.name: f for f in ModelSpec.__dataclass_fields__.values()}
-    bad = set(raw) - set(known)
-    if bad:
-        raise SceneError(f"unknown key(s) {sorted(bad)} in [model]; allowed: {sorted(known)}")
-    spec = ModelSpec(**{k: typed("model", k, v, known[k].type) for k, v in raw.items()})
-    unused = unused_model_keys(spec, raw)
-    if unused:
-        raise SceneError(f"model key(s) {unused} are not used by velocity = {spec.velocity!r} "
-                         f"with exchange = {spec.exchange!r}")
+    spec = section(ModelSpec, "model", raw)
+    refuse_unused_model_keys(spec, raw)
     check_model_spec(spec)
     return spec
 

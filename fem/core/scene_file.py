@@ -31,6 +31,17 @@ def typed(section: str, key: str, value, annotation: str):
     return value
 
 
+def section(cls, name: str, raw: dict, typed_value=None):
+    """A scene section, the dataclass `cls`, from its TOML table: unknown keys refused, each value typed
+    by `typed_value(section, key, value, annotation)` (default `typed`)."""
+    known = {f.name: f for f in cls.__dataclass_fields__.values()}
+    bad = set(raw) - set(known)
+    if bad:
+        raise SceneError(f"unknown key(s) {sorted(bad)} in [{name}]; allowed: {sorted(known)}")
+    typed_value = typed_value or typed
+    return cls(**{k: typed_value(name, k, v, known[k].type) for k, v in raw.items()})
+
+
 FIELD_FUNCTIONS = {"exp": np.exp, "log": np.log, "sqrt": np.sqrt, "abs": np.abs, "tanh": np.tanh,
                     "sin": np.sin, "cos": np.cos, "min": np.minimum, "max": np.maximum}
 _FIELD_OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,

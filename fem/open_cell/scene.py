@@ -62,7 +62,8 @@ from fem.core.scene_file import (  # noqa: F401  (read_toml, apply_override, eva
     read_toml,
     typed,
 )
-from fem.model import MODEL_KEYS, ModelSpec, build_model, check_model_spec, unused_model_keys  # noqa: F401
+from fem.core.scene_file import section as scene_section
+from fem.model import ModelSpec, build_model, check_model_spec, refuse_unused_model_keys  # noqa: F401
 
 EXPLICIT_TS = {"ssp": 2.0, "euler": 1.0}  # SSP coefficient of each explicit method
 
@@ -195,17 +196,9 @@ def from_dict(data: dict, name: str = "scene", base_dir: str = ".") -> Scene:
         raw = data.get(section, {})
         if not isinstance(raw, dict):
             raise SceneError(f"[{section}] must be a table")
-        fields_ = {f.name: f for f in cls.__dataclass_fields__.values()}
-        bad = set(raw) - set(fields_)
-        if bad:
-            raise SceneError(f"unknown key(s) {sorted(bad)} in [{section}]; allowed: {sorted(fields_)}")
-        kwargs = {k: typed(section, k, v, fields_[k].type) for k, v in raw.items()}
-        parts[section] = cls(**kwargs)
+        parts[section] = scene_section(cls, section, raw)
     scene = Scene(**parts, name=name, base_dir=base_dir)
-    unused = unused_model_keys(scene.model, data.get("model", {}))
-    if unused:
-        raise SceneError(f"model key(s) {unused} are not used by velocity = {scene.model.velocity!r} "
-                         f"with exchange = {scene.model.exchange!r}")
+    refuse_unused_model_keys(scene.model, data.get("model", {}))
     validate(scene)
     return scene
 

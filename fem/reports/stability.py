@@ -111,31 +111,56 @@ TABLE_CASES = (
 )
 
 
-def run_table_case(case: TableCase, progress: bool = False, comm=None) -> dict:
+def scene_of(case):
+    """The scene of a case: the delivered open cell with the case's changes, or the case's small table."""
+    if isinstance(case, TableCase):
+        from fem.table import scene as table_scene
+
+        return table_scene.from_dict({"model": _table_model(**case.model), "table": dict(case.table),
+                                      "heap": dict(case.heap),
+                                      "output": {"times": list(case.times), "fields": False}}, name=case.name)
+    from fem.open_cell import scene
+
+    data = copy.deepcopy(tomllib.loads(BASE.read_text()))
+    for key, value in case.changes.items():
+        section, name = key.split(".")
+        data.setdefault(section, {})[name] = value
+    data["output"] = {"times": list(case.times), "fields": False}
+    return scene.from_dict(data, name=case.name, base_dir=str(BASE.parent))
+
+
+def run_case(case, progress: bool | None = None, comm=None) -> dict:
+    """One case of either dimension: run it (fem.run) and judge it; a refused scene or a solver
+    failure is the verdict "stopped: ...".  Progress on stderr by default for the open cell."""
     from mpi4py import MPI
 
-    from fem.table import scene as table_scene
-
-    from fem.table import run as heap
+    from fem import run
 
     comm = MPI.COMM_WORLD if comm is None else comm
-
+    progress = not isinstance(case, TableCase) if progress is None else progress
     row = {"case": case.name, "what": case.what, "verdict": "", "cfl_max": None, "min_R": None,
            "mass_balance": None, "limiter_moved": None, "max_rel_l1_R": None, "final_R_fraction": None,
            "wall_s": None}
     t0 = time.perf_counter()
     try:
-        sc = table_scene.from_dict({"model": _table_model(**case.model), "table": dict(case.table),
-                             "heap": dict(case.heap), "output": {"times": list(case.times), "fields": False}},
-                            name=case.name)
-        r = heap.run(sc, progress=progress, comm=comm)
+        sc = scene_of(case)
+        r = run(sc, progress=progress, comm=comm)
     except (SceneError, SolverError) as exc:
         row["verdict"] = f"stopped: {exc}"
         row["wall_s"] = time.perf_counter() - t0
         return row
+    judge = _table_problems if isinstance(case, TableCase) else _open_cell_problems
+    problems = judge(case, sc, r, row, comm)
+    row["wall_s"] = time.perf_counter() - t0
+    row["verdict"] = "stable" if not problems else "stable, " + ", ".join(problems)
+    return row
+
+
+def _table_problems(case, sc, r, row, comm) -> list[str]:
+    from mpi4py import MPI
+
     s, t = r.summary, r.summary["table"]
-    row.update(min_R=t["min_R"], mass_balance=s["mass_balance"], wall_s=time.perf_counter() - t0,
-               cfl_max=sc.scheme.step_fraction)
+    row.update(min_R=t["min_R"], mass_balance=s["mass_balance"], cfl_max=sc.scheme.step_fraction)
     problems = []
     if abs(s["mass_balance"]) > 1e-10:
         problems.append(f"mass balance {s['mass_balance']:.1e}")
@@ -148,45 +173,15 @@ def run_table_case(case: TableCase, progress: bool = False, comm=None) -> dict:
     h0_max = comm.allreduce(float(np.max(r.frames["h"][0], initial=0.0)), op=MPI.MAX)
     if h_min < -1e-12 * h0_max:
         problems.append("h < 0")
-    row["verdict"] = "stable" if not problems else "stable, " + ", ".join(problems)
-    return row
+    return problems
 
 
-def scene_of(case: Case):
-    from fem.open_cell import scene
-
-    data = tomllib.loads(BASE.read_text())
-    data = copy.deepcopy(data)
-    for key, value in case.changes.items():
-        section, name = key.split(".")
-        data.setdefault(section, {})[name] = value
-    data["output"] = {"times": list(case.times), "fields": False}
-    return scene.from_dict(data, name=case.name, base_dir=str(BASE.parent))
-
-
-def run_case(case: Case, progress: bool = True, comm=None) -> dict:
-    from mpi4py import MPI
-
-    from fem import run
-
-    comm = MPI.COMM_WORLD if comm is None else comm
-
-    row = {"case": case.name, "what": case.what, "verdict": "", "cfl_max": None, "min_R": None,
-           "mass_balance": None, "limiter_moved": None, "max_rel_l1_R": None, "final_R_fraction": None,
-           "wall_s": None}
-    t0 = time.perf_counter()
-    try:
-        sc = scene_of(case)
-        r = run(sc, progress=progress, comm=comm)
-    except (SceneError, SolverError) as exc:
-        row["verdict"] = f"stopped: {exc}"
-        row["wall_s"] = time.perf_counter() - t0
-        return row
+def _open_cell_problems(case, sc, r, row, comm) -> list[str]:
     s, c = r.summary, r.summary["open_cell"]
     m = c["measured"]
     mass0 = 0.5 * sc.model.eta * sc.cell.L ** 2 + sc.cell.R0 * sc.cell.L
     row.update(cfl_max=m["cfl_max"], min_R=m["R_min"], mass_balance=s["mass_balance"],
-               limiter_moved=m["redistributed_mass"] / mass0, wall_s=time.perf_counter() - t0)
+               limiter_moved=m["redistributed_mass"] / mass0)
     if c["errors"]:
         row["max_rel_l1_R"] = max(e["rel_l1_R"] for e in c["errors"])
     integral = comm.bcast(r.R_integral, root=0)          # the records live on rank 0
@@ -206,8 +201,7 @@ def run_case(case: Case, progress: bool = True, comm=None) -> dict:
         problems.append(f"∫R did not drain ({row['final_R_fraction']:.1e} of its peak)")
     if row["max_rel_l1_R"] is not None and row["max_rel_l1_R"] > 0.01:
         problems.append(f"error {row['max_rel_l1_R']:.1e} > 1%")
-    row["verdict"] = "stable" if not problems else "stable, " + ", ".join(problems)
-    return row
+    return problems
 
 
 def run_suite(out: Path, only: list[str] | None = None, quick: bool = False, comm=None) -> list[dict]:
@@ -224,8 +218,7 @@ def run_suite(out: Path, only: list[str] | None = None, quick: bool = False, com
     rows = []
     for k, case in enumerate(cases, 1):
         log.info("[%d/%d] %s: %s", k, len(cases), case.name, case.what)
-        rows.append(run_table_case(case, comm=comm) if isinstance(case, TableCase)
-                    else run_case(case, comm=comm))
+        rows.append(run_case(case, comm=comm))
         rows[-1]["ranks"] = comm.size
         log.info("    %s (%.1f s)", rows[-1]["verdict"], rows[-1]["wall_s"])
     if comm.rank == 0:

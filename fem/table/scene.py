@@ -34,7 +34,7 @@ the [model] names are d, gamma, v0, alpha, xi_prime, v_uh, eta, theta_n and thet
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields as dc_fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -124,14 +124,7 @@ def from_dict(data: dict, name: str = "scene", base_dir: str = ".") -> TableScen
         if sec == "scheme" and "cfl" in raw:
             raise SceneError("scheme.cfl is the 1-D Courant number; a 2-D scene sets scheme.step_fraction "
                              "(Δt as a fraction of the stable step, default 0.9)")
-        known = {f.name: f for f in dc_fields(cls)}
-        bad = set(raw) - set(known)
-        if bad:
-            raise SceneError(f"unknown key(s) {sorted(bad)} in [{sec}]; allowed: {sorted(known)}")
-        kwargs = {}
-        for k, v in raw.items():
-            kwargs[k] = _typed(sec, k, v, known[k].type)
-        parts[sec] = cls(**kwargs)
+        parts[sec] = scene_file.section(cls, sec, raw, _typed)
     table = parts["table"]
     if table.file is not None:
         p = Path(table.file)

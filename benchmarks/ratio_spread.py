@@ -11,7 +11,6 @@ Writes ratio_spread.csv/.json and ratio_spread.png.
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import subprocess
 import sys
@@ -19,8 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from prologue import ROOT, parser  # noqa: E402  (first: the checkout's fem)
 
 from fem.core.output import pyplot, write_table  # noqa: E402
 
@@ -72,8 +70,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "ratio_spread")
+    ap = parser(__doc__, "ratio_spread")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--schemes", default="dg-p1-ssp,dg-p2-ssp,pyclaw-mc")
     args = ap.parse_args(argv)

@@ -18,7 +18,6 @@ are not).  Writes stage_cost.csv/.json and stage_cost.png.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import importlib.util
 import logging
@@ -28,8 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from prologue import ROOT, parser  # noqa: E402  (first: the checkout's fem)
 
 from mpi4py import MPI  # noqa: E402
 
@@ -145,8 +143,7 @@ def plot(result: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "stage_cost")
+    ap = parser(__doc__, "stage_cost")
     ap.add_argument("--cells", type=int, default=100_000)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--calls", type=int, default=20)

@@ -10,7 +10,6 @@ Writes strong_scaling.csv/.json and strong_scaling.png.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -19,8 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from prologue import ROOT, parser, mpi_env  # noqa: E402  (first: the checkout's fem)
 
 from fem.core.fields import read_fields  # noqa: E402
 from fem.core.output import pyplot, write_table  # noqa: E402
@@ -34,15 +32,14 @@ def run(n: int, cells: int, until: str, out: Path) -> dict:
     cmd = mpirun(n) + [sys.executable, "-m", "fem", "run", str(ROOT / "runs" / "open_cell.toml"),
                        "--set", f"mesh.cells={cells}", "--set", f'output.times=["{until}"]',
                        "--out", str(out), "--overwrite", "--quiet"]
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    env = mpi_env()
     print(" ".join(cmd), flush=True)
     subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
     return json.loads((out / "summary.json").read_text())
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "strong_scaling")
+    ap = parser(__doc__, "strong_scaling")
     ap.add_argument("--cells", type=int, default=100_000)
     ap.add_argument("--until", default="0.05*t1")
     ap.add_argument("--ranks", default="1,2")

@@ -27,17 +27,14 @@ and one post-step.  Writes table_profile.csv/.json and table_profile.png.
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from prologue import ROOT, parser  # noqa: E402  (first: the checkout's fem)
 
 from mpi4py import MPI  # noqa: E402
 
@@ -161,8 +158,7 @@ def _plot(out: Path, rows: list[dict]) -> None:
 
 
 def main(argv=None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "table_profile")
+    ap = parser(__doc__, "table_profile")
     ap.add_argument("--triangles", type=float, default=1e5)
     ap.add_argument("--degree", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--rounds", type=int, default=5)

@@ -10,7 +10,6 @@ their smallest, median and largest value.  The last run's report folders are kep
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import subprocess
 import sys
@@ -18,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from prologue import ROOT, parser  # noqa: E402  (first: the checkout's fem)
 
 from fem.core.output import pyplot, write_table  # noqa: E402
 
@@ -77,8 +75,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "table_ratio_spread")
+    ap = parser(__doc__, "table_ratio_spread")
     ap.add_argument("--runs", type=int, default=3)
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -12,18 +12,15 @@ Writes table_scaling.csv/.json and table_scaling.png.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from prologue import ROOT, parser, mpi_env  # noqa: E402  (first: the checkout's fem)
 
 from fem.core.output import pyplot, write_table  # noqa: E402
 
@@ -40,15 +37,14 @@ def run(ranks: int, triangles: float, until: float, degree: int, out: Path) -> d
            "--set", f"table.size=[{RADIUS}]", "--set", f"table.cell_size={cell_size_for(triangles)}",
            "--set", f"scheme.degree={degree}", "--set", f"output.times=[{until}]", "--set", "output.fields=false",
            "--out", str(out), "--overwrite", "--quiet"]
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    env = mpi_env()
     subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
     s = json.loads((out / "summary.json").read_text())
     return {**s["table"], "steps": s["steps"], "solve_s": s["wall_s"]["solve"]}
 
 
 def main(argv=None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "table_scaling")
+    ap = parser(__doc__, "table_scaling")
     ap.add_argument("--triangles", type=float, default=2e5)
     ap.add_argument("--until", type=float, default=5.0)
     ap.add_argument("--degree", type=int, default=0)

@@ -32,9 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+from prologue import parser  # noqa: E402  (first: the checkout's fem)
 
 log = logging.getLogger("table_stage_cost")
 IMPLEMENTATIONS = ("fem", "dolfinx", "hand-written")
@@ -115,8 +113,7 @@ def _plot(out: Path, rows: list[dict]) -> None:
 
 
 def main(argv=None) -> list[dict]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "table_stage_cost")
+    ap = parser(__doc__, "table_stage_cost")
     ap.add_argument("--triangles", type=float, nargs="+", default=[1e5, 1e6])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--rounds", type=int, default=5)

@@ -10,8 +10,10 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-# the helper modules of the tests (tests/helpers: in-process runs, the fuzzer, the pvbatch scripts)
+# the helper modules of the tests (tests/helpers: in-process runs, the fuzzer, the pvbatch scripts), and
+# benchmarks/ for the benchmark scripts the tests load (their shared prologue, the reference stages)
 sys.path.insert(0, str(REPO / "tests" / "helpers"))
+sys.path.insert(0, str(REPO / "benchmarks"))
 OPEN_CELL = REPO / "runs" / "open_cell.toml"
 
 # tests/cross_release compares this release with the other one, so it needs the other

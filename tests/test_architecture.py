@@ -193,3 +193,22 @@ def test_runs_holds_only_scene_files_and_each_loads():
         if "vary" in read_toml(path):
             continue                        # a sweep file: fem sweep reads it (tests/reports/test_sweep.py)
         assert fem.dimension(fem.load_scene(path)) in (1, 2), path
+
+
+def test_one_run_template_runs_both_dimensions():
+    """The open cell and the tables hand a problem object to fem.core.run_template.execute, which alone
+    owns the signals, the output-time loop, the checkpoints' cadence and the commit of a run folder."""
+    from fem.core import run_template
+    from fem.open_cell.cell_run import OpenCellRun
+    from fem.table.run import TableRun
+
+    assert issubclass(OpenCellRun, run_template.RunProblem) and issubclass(TableRun, run_template.RunProblem)
+    callers = {}
+    for path in PACKAGE.rglob("*.py"):
+        text = path.read_text()
+        for call in ("step_through(", "stop_on_signals(", "raise_stop(", "execute("):
+            if call in text.replace(f"def {call}", ""):
+                callers.setdefault(call, set()).add(str(path.relative_to(PACKAGE)))
+    assert callers["step_through("] == callers["stop_on_signals("] == callers["raise_stop("] == \
+        {"core/run_template.py"}, callers
+    assert callers["execute("] == {"core/run_template.py", "open_cell/cell_run.py", "table/run.py"}, callers

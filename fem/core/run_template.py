@@ -1,18 +1,22 @@
-"""The run path that the 1-D open cell (`fem.run`) and the 2-D tables (`fem.table.run`) share.
+"""The run template of both dimensions: `execute(problem, ...)` runs what a wing hands it.
 
 A run of either dimension is
 
-    with stop_on_signals(flag):                    SIGINT/SIGTERM only set the flag
-        build the problem and its Stepper          (fem.core.stepping; Progress on stderr)
-        restore a checkpoint (--restart)
-        stop = step_through(stepper, times, ...)   advance to each output time: frame, then checkpoint;
-                                                   a signal saves the state where it stopped, a solver
-                                                   failure keeps the last good checkpoint
-        the summary
-        out_dir = commit(folder, stop, restart)    "name.failed"/"name.interrupted" beside old results
-        raise_stop(stop, result)                   SolverError or RunInterrupted after the outputs
+    with stop_on_signals(flag):                      SIGINT/SIGTERM only set the flag
+        folder = OutputFolder(out)                   a hidden folder beside --out, locked
+        problem.build(folder, flag, progress)        the mesh, the scheme, its Stepper, a --restart
+        for each output time t:                      step_through: advance, then
+            problem.frame(t)                         the frame (gathered, written)
+            problem.save(folder / checkpoint.h5)     the checkpoint; a signal saves the state where it
+                                                     stopped, a solver failure keeps the last good one
+        summary = problem.conclude(stop, done, solve) the balance and the one summary.json schema
+        problem.write(folder)                        summary.json and the wing's own files (rank 0)
+        out_dir = commit(folder, stop, restart)      "name.failed"/"name.interrupted" beside old results
+        raise_stop(stop, result)                     SolverError or RunInterrupted after the outputs
 
-What differs between the dimensions is the problem, its frames and its summary.
+What differs between the dimensions is the problem object: `fem.open_cell.cell_run.OpenCellRun` and
+`fem.table.run.TableRun`.  The open cell's resolution check is a second call of `execute` (on every
+other vertex, without outputs) from its `conclude`.
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ import threading
 import time
 from pathlib import Path
 
+from fem.core.checkpoint_file import NAME
 from fem.core.errors import RunInterrupted, SolverError
 from fem.core.stepping import Interrupted
 
@@ -151,3 +156,72 @@ def raise_stop(stop, result) -> None:
         raise SolverError(f"{stop}{where}")
     if stop is not None:
         raise RunInterrupted(stop.signum, stop.t, result)
+
+
+class RunProblem:
+    """What a wing hands `execute`; each method is collective unless it says otherwise."""
+
+    comm = None
+    stepper = None          # a fem.core.stepping.Stepper, built by build()
+    times: list = []        # the output times
+    done: int = 0           # output times already written (restored from a checkpoint)
+    result = None           # what the run returns (its .summary and .out_dir are set by execute)
+
+    def build(self, folder, flag: StopFlag, progress: bool) -> None:
+        """Build the mesh, the scheme and `self.stepper`, open the field writer in `folder` (None:
+        no outputs) and restore a checkpoint."""
+        raise NotImplementedError
+
+    def frame(self, t: float) -> None:
+        """The frame at output time t: gathered into the result, written to the fields file."""
+        raise NotImplementedError
+
+    def save(self, path: Path, t: float, done: int) -> None:
+        """The checkpoint at time t, with `done` frames written."""
+        raise NotImplementedError
+
+    def timing(self, solve: float) -> None:
+        """After each output time: the seconds spent stepping so far (for the result)."""
+
+    def conclude(self, stop, done: int, solve: float) -> dict:
+        """After the time loop: close the field writer and return summary.json (summary_of_run)."""
+        raise NotImplementedError
+
+    def write(self, folder_path: Path) -> None:
+        """Collective: the wing's files beside the fields (summary.json among them)."""
+        raise NotImplementedError
+
+    def discard(self) -> None:
+        """After an exception: close what is open (the field writer)."""
+
+
+def execute(problem: RunProblem, out, overwrite: bool, progress: bool, restart):
+    """Run a problem into `out` (or without outputs): see the module's docstring."""
+    from fem.core.output import OutputFolder
+
+    flag = StopFlag()
+    with stop_on_signals(flag):
+        comm = problem.comm
+        folder = OutputFolder(Path(out), comm, overwrite, restart) if out is not None else None
+        try:
+            problem.build(folder, flag, progress)
+            save = (lambda t, done: problem.save(folder.path / NAME, t, done)) if folder is not None else None
+            solve = [0.0]
+
+            def timing(seconds: float) -> None:
+                solve[0] = seconds
+                problem.timing(seconds)
+
+            stop, done = step_through(problem.stepper, problem.times, problem.done, problem.frame, save, timing)
+            result = problem.result
+            result.summary = problem.conclude(stop, done, solve[0])
+            if folder is not None:
+                problem.write(folder.path)
+                result.out_dir = commit(folder, stop, restart)
+            raise_stop(stop, result)
+            return result
+        except BaseException:
+            problem.discard()
+            if folder is not None and not folder.committed:
+                folder.discard()
+            raise

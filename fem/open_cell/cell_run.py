@@ -12,15 +12,7 @@ from mpi4py import MPI
 from fem.core import analytic, compat, output as io
 from fem.open_cell import checkpoint, dead_zone, diagnostics, meshing, resolution, spacetime
 from fem.open_cell.discretisation import FIELD_NAMES, H_TILDE, R_FIELD, Discretisation
-from fem.core.run_template import (  # noqa: F401
-    Progress,
-    StopFlag,
-    commit,
-    raise_stop,
-    step_through,
-    stop_on_signals,
-    summary_of_run,
-)
+from fem.core.run_template import Progress, RunProblem, execute, summary_of_run
 from fem.open_cell.scene import Scene
 from fem.core.errors import RunInterrupted, SceneError, SolverError
 from fem.open_cell.cell_stepper import OpenCellStepper
@@ -65,7 +57,6 @@ def run(scene, out: str | Path | None = None, overwrite: bool = False,
     report.png and a checkpoint there.  With `restart`, continue from that folder's checkpoint.
     (`fem.run` takes a scene of either dimension, or a path, and calls this for a 1-D one.)"""
     t_start = time.perf_counter()
-    timer: dict = {}
     cell = scene.open_cell()
     events = analytic.events(cell) if cell.model.saturated else None
     times = scene.output_times()
@@ -74,80 +65,88 @@ def run(scene, out: str | Path | None = None, overwrite: bool = False,
                          "checkpoint does not hold: a restart would silently drop its order; rerun from t = 0, "
                          "or use a one-step method (cn, beuler, theta, ssp)")
     ckpt = checkpoint.Checkpoint(Path(restart), scene) if restart is not None else None
-    flag = StopFlag()
-    with stop_on_signals(flag):
-        return _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times)
+    problem = OpenCellRun(scene, comm, cell, events, times, ckpt, restart, t_start)
+    return execute(problem, out, overwrite, progress, restart)
 
 
-def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, timer, cell, events, times,
-         companion=False):
-    folder = io.OutputFolder(Path(out), comm, overwrite, restart) if out is not None else None
-    writer = None
-    try:
+class OpenCellRun(RunProblem):
+    """The open cell handed to the run template (fem.core.run_template.execute): its mesh, scheme and
+    stepper, its frames and checkpoints, and its summary (with the resolution check of an
+    interpolated run: the same run on every other vertex, a second call of the template)."""
+
+    def __init__(self, scene, comm, cell, events, times, ckpt, restart, t_start, companion: bool = False):
+        self.scene, self.comm, self.cell, self.events, self.times = scene, comm, cell, events, times
+        self.ckpt, self.restart, self.t_start, self.companion = ckpt, restart, t_start, companion
+        self.timer: dict = {}
+        self.writer = None
+        self.solve_at, self.steps_at = [], []    # per output time of this process (not restored)
+
+    def build(self, folder, flag, progress) -> None:
+        scene, comm, cell, ckpt, times = self.scene, self.comm, self.cell, self.ckpt, self.times
         log.info("%s: %s, ts %s, CFL %g, to t = %g (%d output times)%s", scene.name, scene.scheme.label,
                  scene.scheme.ts, scene.scheme.cfl, times[-1], len(times),
                  f", restarting at t = {ckpt.t:.6g}" if ckpt else "")
         vertices = _vertices_on_rank0(scene, comm)
-        if companion and vertices is not None:
+        if self.companion and vertices is not None:
             vertices = resolution.coarsen(vertices)
         mesh = compat.interval_mesh(comm, vertices)
-        disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=timer, R_in=scene.cell.R_in)
+        self.disc = disc = Discretisation(cell, mesh, scheme=scene.scheme, timer=self.timer, R_in=scene.cell.R_in)
         disc.set_initial(scene.cell.R0_function())
         _check_initial_layer(scene, disc, comm)
         _check_step_budget(scene, disc, times)
-        checks = _checks_resolution(scene) and not companion
-        edge = (dead_zone.initial_edge(disc, disc.u.x.array[: disc.n_owned])
-                if checks and dead_zone.applies(cell.model, scene.cell.R_in) else None)
-        bar = Progress(times[-1], comm, progress)
-        stepper = OpenCellStepper(disc, progress=bar, stop_flag=flag)
-        layouts = {FIELD_NAMES[i]: io.CanonicalLayout(disc, i) for i in (H_TILDE, R_FIELD)}
+        self.checks = _checks_resolution(scene) and not self.companion
+        self.edge = (dead_zone.initial_edge(disc, disc.u.x.array[: disc.n_owned])
+                     if self.checks and dead_zone.applies(cell.model, scene.cell.R_in) else None)
+        self.bar = bar = Progress(times[-1], comm, progress)
+        self.stepper = stepper = OpenCellStepper(disc, progress=bar, stop_flag=flag)
+        self.layouts = layouts = {FIELD_NAMES[i]: io.CanonicalLayout(disc, i) for i in (H_TILDE, R_FIELD)}
         if folder is not None and scene.output.fields:
-            writer = io.FieldWriter(folder.path / "fields.xdmf", layouts)
-        integral0 = sum(disc.integrals(stepper.state()))
-        result = RunResult(scene, {}, times, frames={n: [] for n in layouts})
+            self.writer = io.FieldWriter(folder.path / "fields.xdmf", layouts)
+        self.integral0 = sum(disc.integrals(stepper.state()))
+        self.result = result = RunResult(scene, {}, times, frames={n: [] for n in layouts})
         if folder is not None and scene.output.spacetime_rows:
             result.spacetime = spacetime.Recorder(layouts, scene.output.spacetime_rows, times[-1],
                                                   lambda: _loaded_state(stepper))
             stepper.progress = _each_step(result.spacetime.after_step, bar)
-        done = 0
         if ckpt is not None:
             mesh_hash = comm.bcast(layouts["R"].vertices_hash() if comm.rank == 0 else None, root=0)
             ckpt.check_scene(scene, mesh_hash)
             ckpt.restore(stepper, layouts, result)
-            done = len(ckpt.frame_times)
-            if writer is not None:
-                for k in range(done):
-                    writer.write({n: f[k] if comm.rank == 0 else None for n, f in result.frames.items()}, times[k])
+            self.done = len(ckpt.frame_times)
+            if self.writer is not None:
+                for k in range(self.done):
+                    self.writer.write({n: f[k] if comm.rank == 0 else None for n, f in result.frames.items()},
+                                      times[k])
         if result.spacetime is not None:
             result.spacetime.after_step(float(stepper.ts.getTime()))   # the row at t = 0 (a restart: none)
-        solve_at, steps_at = [], []              # per output time of this process (not restored)
 
-        def timing(solve: float) -> None:
-            solve_at.append(solve)
-            steps_at.append(stepper.steps)
+    def timing(self, solve: float) -> None:
+        self.solve_at.append(solve)
+        self.steps_at.append(self.stepper.steps)
 
-        def at_output(t: float) -> None:
-            stepper.state()
-            gathered = {n: lay.gather(disc.u.x.array) for n, lay in layouts.items()}
-            if writer is not None:
-                writer.write(gathered, t)
-            if comm.rank == 0:
-                for n, g in gathered.items():
-                    result.frames[n].append(g)
+    def frame(self, t: float) -> None:
+        self.stepper.state()
+        gathered = {n: lay.gather(self.disc.u.x.array) for n, lay in self.layouts.items()}
+        if self.writer is not None:
+            self.writer.write(gathered, t)
+        if self.comm.rank == 0:
+            for n, g in gathered.items():
+                self.result.frames[n].append(g)
 
-        def save(t: float, done: int) -> None:
-            checkpoint.save(folder.path / checkpoint.NAME, scene, stepper, layouts, result, t, done)
+    def save(self, path: Path, t: float, done: int) -> None:
+        checkpoint.save(path, self.scene, self.stepper, self.layouts, self.result, t, done)
 
-        stop, done = step_through(stepper, times, done, at_output, save if folder is not None else None, timing)
-        solve = solve_at[-1] if solve_at else 0.0
-        bar.done()
+    def conclude(self, stop, done: int, solve: float) -> dict:
+        scene, comm, cell, stepper, disc, result = self.scene, self.comm, self.cell, self.stepper, self.disc, self.result
+        self.bar.done()
         coarse = None
-        if checks and stop is None:
+        if self.checks and stop is None:
             log.info("resolution check: the same run on every other vertex")
             quiet = replace(scene, output=replace(scene.output, fields=False, spacetime_rows=0))
+            companion = OpenCellRun(quiet, comm, cell, self.events, self.times, None, None, time.perf_counter(),
+                                    companion=True)
             try:
-                coarse = _run(quiet, None, False, False, comm, None, None, flag, time.perf_counter(), {}, cell,
-                              events, times, companion=True)
+                coarse = execute(companion, None, False, False, None)
             except SolverError as exc:
                 coarse = str(exc)
             except RunInterrupted as exc:          # the finished run is kept and written
@@ -157,39 +156,37 @@ def _run(scene, out, overwrite, progress, comm, restart, ckpt, flag, t_start, ti
             mass_err = float("nan")
         else:
             inflow_total = float(cell.model.flux(scene.cell.R_in)) * (float(stepper.ts.getTime()))
-            mass_err = (sum(disc.integrals(stepper.state())) + outflow_total - inflow_total - integral0) / integral0
-        if writer is not None:
-            writer.close()
-            writer = None
+            mass_err = (sum(disc.integrals(stepper.state())) + outflow_total - inflow_total - self.integral0) \
+                / self.integral0
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
         rec = stepper.record
-        result.times = times[:done]
+        result.times = self.times[:done]
         summary = None
         if comm.rank == 0:
-            lay = layouts["R"]
+            lay = self.layouts["R"]
             result.vertex_x, result.node_x = lay.vertex_x_all, lay.node_x_all
             result.outflow_t, result.outflow_Q0 = np.asarray(rec.t), np.asarray(rec.Q0)
             result.R_integral = np.asarray(rec.R_integral)
-            total = time.perf_counter() - t_start
-            details = _details(scene, cell, events, result, rec, stepper, disc, outflow_total)
-            details.update(jit_s=timer.get("jit", 0.0), solve_at=solve_at, steps_at=steps_at)
+            total = time.perf_counter() - self.t_start
+            details = _details(scene, cell, self.events, result, rec, stepper, disc, outflow_total)
+            details.update(jit_s=self.timer.get("jit", 0.0), solve_at=self.solve_at, steps_at=self.steps_at)
             summary = summary_of_run(scene.name, 1, comm.size, stepper.steps, stepper.ts.getTime(),
                                      (total - solve, solve, total), mass_err, stop, isinstance(stop, SolverError),
-                                     restart, details)
-            if checks and stop is None:
-                details["resolution"] = _assess(result, edge, coarse, scene, details["measured"]["R_max"])
+                                     self.restart, details)
+            if self.checks and stop is None:
+                details["resolution"] = _assess(result, self.edge, coarse, scene, details["measured"]["R_max"])
             _check_positivity(details)
-        result.summary = comm.bcast(summary, root=0)
-        if folder is not None:
-            io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, rec, cell)
-            result.out_dir = commit(folder, stop, restart)
-        raise_stop(stop, result)
-        return result
-    except BaseException:
-        if writer is not None:
-            writer.close()
-        if folder is not None and not folder.committed:
-            folder.discard()
-        raise
+        return comm.bcast(summary, root=0)
+
+    def write(self, folder_path: Path) -> None:
+        io.on_rank0(self.comm, f"the outputs in {folder_path}", _write_outputs, folder_path, self.result,
+                    self.stepper.record, self.cell)
+
+    def discard(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
 
 
 def _check_initial_layer(scene, disc, comm) -> None:

@@ -13,7 +13,7 @@ from mpi4py import MPI
 
 from fem.core import scene_file
 from fem.core.errors import SceneError, SolverError
-from fem.core.run_template import summary_of_run
+from fem.core.run_template import Progress, RunProblem, execute, summary_of_run
 from fem.table.output import CanonicalTable, TableXDMF, _write_outputs
 from fem.table.scene import TableScene, field_function
 from fem.table.stepper import TableStepper
@@ -81,30 +81,33 @@ def run(sc: TableScene, out=None, overwrite: bool = False, progress: bool = Fals
     """Run a 2-D scene; with `out`, write fields.xdmf, table.xdmf, outflow.csv, summary.json and a
     checkpoint there.  With `restart`, continue from that folder's checkpoint.  SIGINT and SIGTERM stop
     the run after a complete step, with a checkpoint and the partial outputs (RunInterrupted)."""
-    from fem.core.run_template import StopFlag, stop_on_signals
+    from fem.table import checkpoint as ckpt_mod
 
     comm = comm or MPI.COMM_WORLD
-    flag = StopFlag()
-    with stop_on_signals(flag):
-        return _run(sc, out, overwrite, progress, comm, restart, flag)
-
-
-def _run(sc, out, overwrite, progress, comm, restart, flag) -> TableResult:
-    from fem.core import compat, output as io
-    from fem.table import geometry as T
-    from fem.table import checkpoint as ckpt_mod
-    from fem.core.run_template import Progress, commit, raise_stop, step_through
-    from fem.table.scheme import TableScheme
-
     wall0 = time.perf_counter()
     ckpt = ckpt_mod.TableCheckpoint(Path(restart), comm) if restart is not None else None
-    folder = io.OutputFolder(Path(out), comm, overwrite, restart) if out is not None else None
-    try:
+    return execute(TableRun(sc, comm, ckpt, restart, wall0), out, overwrite, progress, restart)
+
+
+class TableRun(RunProblem):
+    """A table handed to the run template (fem.core.run_template.execute): the mesh and its scheme,
+    the heap and the layer at t = 0, the stepper, the frames and checkpoints, and the summary."""
+
+    def __init__(self, sc: TableScene, comm, ckpt, restart, wall0: float):
+        self.sc, self.comm, self.ckpt, self.restart, self.wall0 = sc, comm, ckpt, restart, wall0
+        self.writer = None
+
+    def build(self, folder, flag, progress) -> None:
+        from fem.table import geometry as T
+        from fem.table.scheme import TableScheme
+
+        sc, comm, ckpt = self.sc, self.comm, self.ckpt
         mesh, tags, sides, delta_of = build_table(sc.table, comm)
+        self.mesh, self.tags, self.sides = mesh, tags, sides
         names = sc.names()
-        surf = TableScheme(mesh, tags, sides, sc.table_model(), degree=sc.scheme.degree,
-                       direction=sc.scheme.direction, hamiltonian=sc.scheme.hamiltonian,
-                       assembler=sc.scheme.assembler)
+        self.surf = surf = TableScheme(mesh, tags, sides, sc.table_model(), degree=sc.scheme.degree,
+                                       direction=sc.scheme.direction, hamiltonian=sc.scheme.hamiltonian,
+                                       assembler=sc.scheme.assembler)
         if not sides.open_tags and sc.heap.source in (0, 0.0):
             raise SceneError("the table has no open edge and the heap no source: nothing can move; "
                              "open a side (table.walls) or pour (heap.source)")
@@ -132,86 +135,85 @@ def _run(sc, out, overwrite, progress, comm, restart, flag) -> TableResult:
             surf.source = source
         finite_delta = np.where(np.isfinite(pts_v["delta"]), pts_v["delta"], 0.0)
         delta_max = comm.allreduce(float(np.max(finite_delta, initial=0.0)), op=MPI.MAX)
-        events = sc.events(max(delta_max, 1e-12))
-        times = [scene_file.evaluate_time(t, events) for t in sc.output.times]
+        self.events = sc.events(max(delta_max, 1e-12))
+        self.times = times = [scene_file.evaluate_time(t, self.events) for t in sc.output.times]
         if any(t < 0 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
             raise SceneError(f"output.times must be ≥ 0 and strictly increasing, got {times}")
-        quality = T.quality(mesh)
-        vertices = comm.allreduce(surf.nh)
+        self.quality = quality = T.quality(mesh)
+        self.vertices = comm.allreduce(surf.nh)
         log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f) on %d rank(s), to t = %g%s", sc.name,
-                 quality["triangles"], vertices, quality["radius_ratio_min"], comm.size, times[-1],
+                 quality["triangles"], self.vertices, quality["radius_ratio_min"], comm.size, times[-1],
                  f", restarting at t = {ckpt.t:.6g}" if ckpt else "")
-        bar = Progress(times[-1], comm, progress)
-        result = TableResult(sc, times, frames={"h": [], "R": []}, surface=surf)
+        self.bar = bar = Progress(times[-1], comm, progress)
+        self.result = result = TableResult(sc, times, frames={"h": [], "R": []}, surface=surf)
 
         def outflow_row(st):
             result.outflow_t.append(st.t)
             result.outflow_q.append(np.array(st.state[2]))
-        stepper = TableStepper(surf, h0, R0, sc.scheme.step_fraction, progress=bar, stop_flag=flag, records=[outflow_row])
-        mass0 = surf.mass(h0, R0)
-        table = CanonicalTable(surf) if (folder is not None or ckpt is not None) else None
-        writer = None
+        self.stepper = stepper = TableStepper(surf, h0, R0, sc.scheme.step_fraction, progress=bar, stop_flag=flag,
+                                              records=[outflow_row])
+        self.mass0 = surf.mass(h0, R0)
+        self.table = table = CanonicalTable(surf) if (folder is not None or ckpt is not None) else None
         if folder is not None and sc.output.fields:
-            writer = TableXDMF(folder.path / "fields.xdmf", surf, table)
-        done = 0
+            self.writer = TableXDMF(folder.path / "fields.xdmf", surf, table)
         if ckpt is not None:
             ckpt.check_scene(sc, table, times)
-            done = ckpt.restore(stepper, table, result)
-            mass0 = ckpt.mass0
-            if writer is not None:
-                for k in range(done):
-                    writer.write(times[k], result.frames["h"][k], result.frames["R"][k])
+            self.done = ckpt.restore(stepper, table, result)
+            self.mass0 = ckpt.mass0
+            if self.writer is not None:
+                for k in range(self.done):
+                    self.writer.write(times[k], result.frames["h"][k], result.frames["R"][k])
         else:
             result.outflow_t.append(0.0)
             result.outflow_q.append(np.zeros(stepper.nq))
 
-        def at_output(t: float) -> None:
-            result.solve_at.append(time.perf_counter() - solve0)
-            result.steps_at.append(stepper.steps)
-            h, R, _ = stepper.state
-            result.frames["h"].append(h.copy())
-            result.frames["R"].append(R.copy())
-            if writer is not None:
-                writer.write(t, h, R)
+    def timing(self, solve: float) -> None:
+        self.result.solve_at.append(solve)
+        self.result.steps_at.append(self.stepper.steps)
 
-        def save(t: float, done: int) -> None:
-            ckpt_mod.save(folder.path / "checkpoint.h5", sc, stepper, table, result, t, done, mass0)
+    def frame(self, t: float) -> None:
+        h, R, _ = self.stepper.state
+        self.result.frames["h"].append(h.copy())
+        self.result.frames["R"].append(R.copy())
+        if self.writer is not None:
+            self.writer.write(t, h, R)
 
-        solve0 = time.perf_counter()
-        stop, done = step_through(stepper, times, done, at_output, save if folder is not None else None)
-        solve_s = time.perf_counter() - solve0
-        bar.done()
+    def save(self, path: Path, t: float, done: int) -> None:
+        from fem.table import checkpoint as ckpt_mod
+
+        ckpt_mod.save(path, self.sc, self.stepper, self.table, self.result, t, done, self.mass0)
+
+    def conclude(self, stop, done: int, solve: float) -> dict:
+        sc, comm, surf, stepper, result, sides = self.sc, self.comm, self.surf, self.stepper, self.result, self.sides
+        self.bar.done()
         failed = isinstance(stop, SolverError)
-        result.times = times[:done]
+        result.times = self.times[:done]
         h, R, _ = stepper.state
         q = stepper.outflow()
         poured_total = _poured(surf, result) if surf.source is not None else 0.0
         mass = surf.mass(h, R)
         balance = (float("nan") if failed else
-                   (mass + float(np.sum(q)) - poured_total - mass0) / max(mass0 + poured_total, 1e-300))
+                   (mass + float(np.sum(q)) - poured_total - self.mass0) / max(self.mass0 + poured_total, 1e-300))
         R_top = max([float(np.max(np.abs(R_), initial=0.0)) for R_ in [*result.frames["R"], R]])
         Rmax = comm.allreduce(max(R_top if np.isfinite(R_top) else 0.0, 1e-300), op=MPI.MAX)
-        total_s = time.perf_counter() - wall0
-        result.summary = summary_of_run(
-            sc.name, 2, comm.size, stepper.steps, stepper.t, (total_s - solve_s, solve_s, total_s), balance,
-            stop, failed, restart,
-            {"triangles": quality["triangles"], "vertices": vertices, "dofs_R": comm.allreduce(surf.nR),
-             "mass_initial": mass0, "mass_final": mass, "poured": poured_total,
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+        total = time.perf_counter() - self.wall0
+        return summary_of_run(
+            sc.name, 2, comm.size, stepper.steps, stepper.t, (total - solve, solve, total), balance,
+            stop, failed, self.restart,
+            {"triangles": self.quality["triangles"], "vertices": self.vertices, "dofs_R": comm.allreduce(surf.nR),
+             "mass_initial": self.mass0, "mass_final": mass, "poured": poured_total,
              "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
              "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
-             "mesh_quality": quality, "events": events, "times": times[:done]})
-        if folder is not None:
-            if writer is not None:
-                writer.close()
-            compat.write_xdmf_mesh_tags(str(folder.path / "table.xdmf"), mesh, tags)   # collective
-            io.on_rank0(comm, f"the outputs in {folder.path}", _write_outputs, folder.path, result, surf)
-            result.out_dir = commit(folder, stop, restart)
-            folder = None
-        raise_stop(stop, result)
-        return result
-    finally:
-        if folder is not None:
-            folder.discard()
+             "mesh_quality": self.quality, "events": self.events, "times": self.times[:done]})
+
+    def write(self, folder_path: Path) -> None:
+        from fem.core import compat, output as io
+
+        compat.write_xdmf_mesh_tags(str(folder_path / "table.xdmf"), self.mesh, self.tags)   # collective
+        io.on_rank0(self.comm, f"the outputs in {folder_path}", _write_outputs, folder_path, self.result, self.surf)
 
 
 def _points(P, delta_of) -> dict:

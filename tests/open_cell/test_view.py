@@ -139,10 +139,11 @@ def test_an_interrupted_run_keeps_its_rows_and_continues_them(tmp_path, monkeypa
     """A stop requested from the start ends the run after its first step (as SIGTERM would):
     its spacetime.h5 holds the rows so far, and the restart gives the uninterrupted record."""
     import fem.open_cell.cell_run as run_mod
+    from fem.core.run_template import StopFlag
 
     sc = small_scene(cells=100, times=("0.5*t1", "t1"))
     run_mod.run(sc, out=tmp_path / "full")
-    monkeypatch.setattr(run_mod.StopFlag, "signum", signal.SIGTERM)
+    monkeypatch.setattr(StopFlag, "signum", signal.SIGTERM)
     with pytest.raises(RunInterrupted) as info:
         run_mod.run(sc, out=tmp_path / "stopped")
     monkeypatch.undo()

@@ -273,7 +273,7 @@ def _check_positivity(details: dict) -> None:
     """Warn of a positivity violation beyond the stated bound.  The positivity device's work (cells whose
     mean of R went negative, and the mass it moved to the positive cells, conserving the total) is a
     figure of the run: summary.json's measured.negative_mean_cells and redistributed_mass, and a row
-    of the table `fem run` prints (docs/model.md)."""
+    of the table `fem run` prints (docs/scenes.md)."""
     m = details["measured"]
     if m["R_min"] < -POSITIVITY_BOUND * max(m["R_max"], 1.0):
         log.warning("positivity: min R = %.3e is below the bound -%.1e R_max", m["R_min"], POSITIVITY_BOUND)

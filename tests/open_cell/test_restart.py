@@ -34,9 +34,8 @@ def assert_same_run(a, b, rtol=1e-13):
     assert ta.shape == tb.shape and np.allclose(ta, tb, rtol=1e-12, atol=1e-12 * ta[:, 1].max())
 
 
-@pytest.mark.mpi
 @pytest.mark.slow
-@pytest.mark.parametrize("ranks", [None, 2])
+@pytest.mark.parametrize("ranks", [None, pytest.param(2, marks=pytest.mark.mpi)])   # mpi: the 2-rank case
 @pytest.mark.parametrize("scheme", list(SCHEMES))
 def test_restart_equals_an_uninterrupted_run(scheme, ranks, tmp_path):
     args = [*SMALL, *SCHEMES[scheme]]

@@ -308,9 +308,8 @@ def test_malformed_spacetime_file_is_one_error_line(tmp_path):
     assert one_error_line(proc) and "spacetime.h5" in proc.stderr, proc.stderr
 
 
-@pytest.mark.mpi
 @pytest.mark.slow
-@pytest.mark.parametrize("ranks", [None, 2])
+@pytest.mark.parametrize("ranks", [None, pytest.param(2, marks=pytest.mark.mpi)])   # mpi: the 2-rank case
 def test_a_checkpoint_with_broken_spacetime_rows_is_refused(ranks, tmp_path):
     """Rows missing or of the wrong shape: one error line on every rank count, no hang."""
     import h5py

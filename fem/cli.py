@@ -286,7 +286,7 @@ def _convergence(args, argv) -> int:
 
 
 def _convergence_2d(args, argv) -> int:
-    from fem.reports import convergence_table as convergence2d
+    from fem.reports import convergence
     from fem.table import scene as table_scene
     from fem.core.errors import SceneError
 
@@ -294,11 +294,11 @@ def _convergence_2d(args, argv) -> int:
         raise SceneError("--until is for 1-D scenes; a 2-D report measures t₁ and every output time")
     sc = table_scene.load(args.scene, args.set)
     out = Path(args.out) if args.out else DEFAULT_OUT / f"{sc.name}-work-precision"
-    info = convergence2d.run_report(sc, out, args.schemes.split(",") if args.schemes else None,
+    info = convergence.run_table_report(sc, out, args.schemes.split(",") if args.schemes else None,
                                     _ints(args.cells, "--cells"), _ints(args.baseline_cells, "--baseline-cells"),
                                     args.repeat, args.overwrite, "fem " + " ".join(argv))
     if _rank() == 0 and info:
-        print(convergence2d.markdown_ratios(info["ratios"]))
+        print(convergence.markdown_table_ratios(info["ratios"]))
         print(f"wrote {out}/work_precision.csv, work_precision.png, orders.csv, ratios.csv")
     return 0
 

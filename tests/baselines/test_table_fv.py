@@ -7,7 +7,7 @@ import pytest
 
 from conftest import REPO
 from fem.baselines import table_fv
-from fem.reports import convergence_table as convergence2d
+from fem.reports import convergence as convergence2d
 from fem.table import exact as exact2d
 from fem.table import scene as table_scene
 
@@ -17,7 +17,7 @@ CONE = REPO / "runs" / "cone40.toml"
 
 @pytest.fixture(scope="module")
 def strip_ref():
-    return convergence2d.Reference(table_scene.load(STRIP))
+    return convergence2d.TableReference(table_scene.load(STRIP))
 
 
 def test_ghost_cells_mirror_a_plane_exactly(strip_ref):
@@ -64,7 +64,7 @@ def test_the_cartesian_baseline_converges_on_the_strip(strip_ref, strip_fv):
 def test_the_cartesian_baseline_converges_on_the_cone():
     """Against the radial reduction at t₁ (measured 2.13%, 0.78%, 0.29% at cells of 2, 1, 0.5 d: a
     fitted order 1.4). Without the sub-cell fix beside the open rim it stopped at 1.7%."""
-    ref = convergence2d.Reference(table_scene.load(CONE))
+    ref = convergence2d.TableReference(table_scene.load(CONE))
     errs = []
     for cells in (20, 40, 80):
         r = table_fv.solve(ref.scene, 40.0 / cells, ref.times[:ref.i1 + 1])
@@ -79,7 +79,7 @@ def test_the_cartesian_baseline_on_the_aligned_strip():
     """At 0° the grid is aligned: h converges at first order or better (measured 6.1e-4, 2.5e-4,
     1.05e-4 at cells of 2.5, 1.25, 0.625 d) and R within 0.4% at 1.25 d."""
     sc = exact2d.strip_scene(angle=0.0)
-    ref = convergence2d.Reference(sc)
+    ref = convergence2d.TableReference(sc)
     eh = []
     for cells in (40, 80):
         r = table_fv.solve(sc, 100.0 / cells, ref.times[:1])

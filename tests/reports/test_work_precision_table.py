@@ -10,7 +10,7 @@ import pytest
 from mpi4py import MPI
 
 from conftest import REPO, run_cli
-from fem.reports import convergence_table as convergence2d
+from fem.reports import convergence as convergence2d
 from fem.table import exact as exact2d
 from fem.table import scene as table_scene
 from fem.core.errors import SceneError
@@ -21,14 +21,14 @@ CONE = REPO / "runs" / "cone40.toml"
 
 @pytest.fixture(scope="module")
 def strip_ref():
-    return convergence2d.Reference(table_scene.load(STRIP))
+    return convergence2d.TableReference(table_scene.load(STRIP))
 
 
 # -- the measure --------------------------------------------------------------------------------
 def test_the_report_measures_the_strip_as_fem_exact2d_does(strip_ref):
     """The same run, measured by the report and by fem.table.exact (the docs' strip table): the same
     rel. L1 of R at t₁ and t₂, to round-off."""
-    row = convergence2d._fe_run(strip_ref, convergence2d.METHODS["dg-p0-ssp"], 40, strip_ref.times, MPI.COMM_WORLD)
+    row = convergence2d._table_fe_run(strip_ref, convergence2d.TABLE_METHODS["dg-p0-ssp"], 40, strip_ref.times, MPI.COMM_WORLD)
     _, errs = exact2d.strip_errors(exact2d.strip_scene(angle=30.0, cell=2.5))
     assert strip_ref.times == pytest.approx([strip_ref.events["t1"], strip_ref.events["t2"]], rel=1e-14)
     assert row["rel_l1_R"] == pytest.approx(errs[0, 0], rel=1e-12)
@@ -44,7 +44,7 @@ def test_scenes_without_an_exact_solution_are_refused():
                  {"model": {"exchange": "interpolated", "xi_prime": 3.0}, "table": {"shape": "disc", "size": [40.0]},
                   "heap": {"h0": "theta_max * delta", "R0": 0.5}}):
         with pytest.raises(SceneError, match="no exact 2-D solution"):
-            convergence2d.Reference(table_scene.from_dict(data))
+            convergence2d.TableReference(table_scene.from_dict(data))
 
 
 # -- the command --------------------------------------------------------------------------------

@@ -39,7 +39,7 @@ from prologue import ROOT, parser  # noqa: E402  (first: the checkout's fem)
 from mpi4py import MPI  # noqa: E402
 
 from fem.core import compat
-from fem.table import run as heap  # noqa: E402
+from fem.table import run as table_run  # noqa: E402
 from fem.table import scene as table_scene  # noqa: E402
 from fem.core.output import pyplot, write_table  # noqa: E402
 from fem.table.scheme import TableScheme  # noqa: E402
@@ -59,7 +59,7 @@ def build(triangles: float, degree: int, comm=MPI.COMM_WORLD, assembler: str = "
     h_cell = cell_size_for(triangles)
     sc = table_scene.load(ROOT / "runs" / "cone.toml", [f"table.size=[{RADIUS}]", f"table.cell_size={h_cell}",
                                                  f"scheme.degree={degree}"])
-    mesh, tags, sides, delta_of = heap.build_table(sc.table, comm)
+    mesh, tags, sides, delta_of = table_run.build_table(sc.table, comm)
     surf = TableScheme(mesh, tags, sides, sc.table_model(), degree=degree, direction=sc.scheme.direction,
                    hamiltonian=sc.scheme.hamiltonian, assembler=assembler)
     names = sc.names()

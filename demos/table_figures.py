@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fem.table import exact as exact2d, run as heap
+from fem.table import exact as exact2d, run as table_run
 from fem.table import scene as table_scene
 from fem.table import stepper as table_stepper
 from fem.core import output as io
@@ -75,15 +75,15 @@ def main() -> None:
     rain_rows = []
     for cell in ((2.0,) if args.quick else (2.0, 1.41, 1.0)):
         t0 = time.perf_counter()
-        res = heap.run(exact2d.rain_scene(cell=cell))
+        res = table_run.run(exact2d.rain_scene(cell=cell))
         rain_rows.append({"cell": cell, "triangles": res.summary["table"]["triangles"], "steps": res.summary["steps"],
                           "wall_s": time.perf_counter() - t0, **exact2d.rain_equilibrium(res),
                           "mass_balance": res.summary["mass_balance"]})
         log.info("rain %s", rain_rows[-1])
     io.write_table(out, "rain", rain_rows)
     figures["rain_well_balanced"] = exact2d.equilibrium_drift(
-        heap.run(exact2d.rain_scene()), duration=20.0)                 # L/(Γd), L = 20 d
-    res = heap.run(exact2d.poured_scene())
+        table_run.run(exact2d.rain_scene()), duration=20.0)                 # L/(Γd), L = 20 d
+    res = table_run.run(exact2d.poured_scene())
     figures["poured_small"] = exact2d.poured_equilibrium(res, source_radius=4.0)
     figures["poured_well_balanced"] = exact2d.equilibrium_drift(res, duration=20.0)
     figures["poured_exact_start"] = _exact_start(res)
@@ -94,7 +94,7 @@ def main() -> None:
         for name in ("cone", "pour_disc"):
             sc = table_scene.load(REPO / "runs" / f"{name}.toml")
             t0 = time.perf_counter()
-            res = heap.run(sc)
+            res = table_run.run(sc)
             s = res.summary
             figures[f"scene_{name}"] = {"triangles": s["table"]["triangles"], "steps": s["steps"],
                                         "wall_s": time.perf_counter() - t0, "mass_balance": s["mass_balance"],

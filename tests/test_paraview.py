@@ -39,12 +39,12 @@ def test_pvbatch_renders_a_2d_heap(tmp_path):
     arrays equal to fields.h5, and renders h warped by scalar, coloured by R: the image holds the
     coloured heap (not just the background)."""
     from fem.table import scene as table_scene
-    from fem.table import run as heap
+    from fem.table import run as table_run
 
     out = tmp_path / "cone"
     sc = table_scene.from_dict({"model": {"theta_n": 0.5}, "table": {"shape": "disc", "size": [30.0], "cell_size": 3.0},
                          "heap": {"h0": "theta_max * delta"}, "output": {"times": ["0.5*t1", "t1"]}}, name="cone")
-    heap.run(sc, out=out)
+    table_run.run(sc, out=out)
     png = tmp_path / "heap.png"
     # rendering needs an X server: a virtual one of our own (Xvfb, from ./dev's packages)
     for attempt in range(3):

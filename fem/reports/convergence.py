@@ -504,7 +504,7 @@ def _table_errors(ref: TableReference, P_R, w_R, R_frames, P_h, w_h, h_frames) -
 
 # -- the runs -----------------------------------------------------------------------------------
 def _table_fe_run(ref: TableReference, m: Method, cells: int, times, comm) -> dict:
-    from fem.table import run as heap
+    from fem.table import run as table_run
 
     sc = ref.scene
     cell = ref.L / cells
@@ -513,7 +513,7 @@ def _table_fe_run(ref: TableReference, m: Method, cells: int, times, comm) -> di
         scheme=dataclasses.replace(sc.scheme, degree=m.degree),
         output=dataclasses.replace(sc.output, times=tuple(repr(float(t)) for t in times), fields=False))
     t0 = time.perf_counter()
-    r = heap.run(sc, comm=comm)
+    r = table_run.run(sc, comm=comm)
     surf = r.surface
     s, t = r.summary, r.summary["table"]
     P = surf.X[surf.cells_h].mean(axis=1)

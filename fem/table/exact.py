@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from fem.core import analytic
-from fem.table import run as heap, radial
+from fem.table import run as table_run, radial
 from fem.table import scene as table_scene
 from fem.table import stepper as table_stepper
 from fem import model as M
@@ -47,7 +47,7 @@ def rel_l1(weights, value, exact) -> float:
 
 def strip_errors(sc: table_scene.TableScene):
     """(result, [(rel. L1 of R, rel. L1 of h) at each output time]) against the open cell."""
-    r = heap.run(sc)
+    r = table_run.run(sc)
     surf = r.surface
     _one_rank(surf)
     L = sc.table.size[1]
@@ -75,7 +75,7 @@ def cone_scene(cell: float = 2.0, degree: int = 0, radius: float = 40.0,
 
 def cone_errors(sc: table_scene.TableScene, annuli: int = 2000):
     """(result, reference, rel. L1 of R at each output time, rel. L1 of h at the last)."""
-    r = heap.run(sc)
+    r = table_run.run(sc)
     surf = r.surface
     _one_rank(surf)
     L = sc.table.size[0]

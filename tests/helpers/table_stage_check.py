@@ -11,7 +11,7 @@ from mpi4py import MPI
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from fem.table import run as heap  # noqa: E402
+from fem.table import run as table_run  # noqa: E402
 from fem.table import scene as table_scene  # noqa: E402
 from fem.table.scheme import TableScheme  # noqa: E402
 
@@ -37,7 +37,7 @@ def cases():
 def surfaces(path, overrides, comm):
     """The same table discretised twice: with the fused stage and with DOLFINx's assembler."""
     sc = table_scene.load(path, overrides)
-    mesh, tags, sides, delta_of = heap.build_table(sc.table, comm)
+    mesh, tags, sides, delta_of = table_run.build_table(sc.table, comm)
     out = []
     for assembler in ("fused", "dolfinx"):
         out.append(TableScheme(mesh, tags, sides, sc.table_model(), degree=sc.scheme.degree,

@@ -39,12 +39,12 @@ def test_transport_with_a_continuous_direction_is_godunov_on_triangles(degree):
     is the Godunov form Q(R_up) s·n⁺ when s is continuous: here a constant direction at 20° on an
     unstructured rotated rectangle, with a wall that lets nothing through."""
     from fem.table import scene as table_scene
-    from fem.table import run as heap
+    from fem.table import run as table_run
 
     sc = table_scene.from_dict({"model": {"theta_n": 0.5},
                          "table": {"shape": "rectangle", "size": [4.0, 3.0], "cell_size": 0.6, "angle": 20.0,
                                    "walls": ["left"]}})
-    mesh, tags, sides, _ = heap.build_table(sc.table, MPI.COMM_WORLD)
+    mesh, tags, sides, _ = table_run.build_table(sc.table, MPI.COMM_WORLD)
     V = compat.space_on(mesh, "DG", degree)
     R, w = compat.function(V), ufl.TestFunction(V)
     R.interpolate(lambda x: 1.5 + np.sin(x[0]) * np.cos(2 * x[1]))

@@ -193,9 +193,9 @@ def test_exact_equilibrium_moves_once_by_the_discretisation_error(poured):
 
 
 def heap_run(sc):
-    from fem.table import run as heap
+    from fem.table import run as table_run
 
-    return heap.run(sc)
+    return table_run.run(sc)
 
 
 @pytest.mark.slow

@@ -210,7 +210,7 @@ def test_a_solver_failure_keeps_the_frames_and_the_last_checkpoint(tmp_path, mon
     """A state that stops being finite (injected after t = 3) ends the run with one error, and the
     frames and checkpoint written before it are kept, marked incomplete, beside an existing --out."""
     from fem.table import scene as table_scene
-    from fem.table import run as heap
+    from fem.table import run as table_run
     from fem.core.errors import SolverError
     from fem.table.scheme import TableScheme
 
@@ -224,7 +224,7 @@ def test_a_solver_failure_keeps_the_frames_and_the_last_checkpoint(tmp_path, mon
     sc = table_scene.load(_scene(tmp_path, LONG))
     (tmp_path / "out").mkdir()
     with pytest.raises(SolverError, match=r"non-finite value in field R(, h)? at step") as err:
-        heap.run(sc, out=tmp_path / "out", overwrite=True)
+        table_run.run(sc, out=tmp_path / "out", overwrite=True)
     failed = tmp_path / "out.failed"
     assert str(failed) in str(err.value)
     s = summary(failed)

@@ -15,6 +15,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests" / "helpers"))
 sys.path.insert(0, str(REPO / "benchmarks"))
 OPEN_CELL = REPO / "runs" / "open_cell.toml"
+STRIP = REPO / "runs" / "strip30.toml"       # the 2-D scenes with an exact solution (the 30° strip, the cone)
+CONE = REPO / "runs" / "cone40.toml"
 
 # tests/cross_release compares this release with the other one, so it needs the other
 # release's root: `./dev test-matrix` builds that root and runs it (FEM_CROSS_RELEASE=1)
@@ -55,6 +57,15 @@ def small_scene(cells=100, family="dg", degree=1, ts="ssp", cfl=0.5, times=("0.5
     return scene.from_dict({"model": dict(model), "cell": {"L": L}, "mesh": {"cells": cells},
                             "scheme": {"family": family, "degree": degree, "ts": ts, "cfl": cfl},
                             "output": {"times": list(times)}})
+
+
+@pytest.fixture(scope="module")
+def strip_ref():
+    """The exact reference of the 30° strip (the open cell along it), as the work-precision report has it."""
+    from fem.reports import convergence
+    from fem.table import scene as table_scene
+
+    return convergence.TableReference(table_scene.load(STRIP))
 
 
 @pytest.fixture

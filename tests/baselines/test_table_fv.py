@@ -5,20 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import REPO
+from conftest import CONE
 from fem.baselines import table_fv
 from fem.reports import convergence as convergence2d
 from fem.table import exact as exact2d
 from fem.table import scene as table_scene
-
-STRIP = REPO / "runs" / "strip30.toml"
-CONE = REPO / "runs" / "cone40.toml"
-
-
-@pytest.fixture(scope="module")
-def strip_ref():
-    return convergence2d.TableReference(table_scene.load(STRIP))
-
 
 def test_ghost_cells_mirror_a_plane_exactly(strip_ref):
     """At the open bottom, −h of the mirror image continues the plane θ δ through h = 0; at the walls

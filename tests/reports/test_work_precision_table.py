@@ -9,20 +9,11 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from conftest import REPO, run_cli
+from conftest import CONE, REPO, STRIP, run_cli
 from fem.reports import convergence as convergence2d
 from fem.table import exact as exact2d
 from fem.table import scene as table_scene
 from fem.core.errors import SceneError
-
-STRIP = REPO / "runs" / "strip30.toml"
-CONE = REPO / "runs" / "cone40.toml"
-
-
-@pytest.fixture(scope="module")
-def strip_ref():
-    return convergence2d.TableReference(table_scene.load(STRIP))
-
 
 # -- the measure --------------------------------------------------------------------------------
 def test_the_report_measures_the_strip_as_fem_exact2d_does(strip_ref):

@@ -114,7 +114,8 @@ def test_the_fem_import_graph_has_no_cycle():
     graph = _graph()
     assert {"fem.core.stepping", "fem.open_cell.cell_run", "fem.table.run", "fem.reports.convergence"} <= set(graph)
     assert _cycles(graph) == []
-    assert len(longest_chain(graph)) >= 3
+    chain = longest_chain(graph)                   # docs/layout.md and the closing note quote its length
+    assert len(chain) >= 3 and all(b in graph[a] for a, b in zip(chain, chain[1:])), chain
 
 
 def test_the_core_imports_no_wing_and_the_wings_not_each_other():

@@ -47,7 +47,7 @@ switched off linearly below one grain, E min(1, R/d) (ξ' for the interpolated l
 forward-Euler bound of 2-D MUSCL-minmod is ½ per unit of |s_x| + |s_y| ≤ √2), and at most
 0.9 d / (E θ_n) (the deposition's positivity), cut to land on every output time.
 
-Compiled with numba.  `solve(scene, dx, times)` runs a 2-D scene of fem (a `fem.table.run.TableScene`:
+Compiled with numba.  `solve(scene, dx, times)` runs a 2-D scene of fem (a `fem.table.scene.TableScene`:
 a built-in table, no source) on cells of side dx.
 """
 from __future__ import annotations

@@ -22,16 +22,16 @@ class XdmfFields:
     topology: np.ndarray                       # (cells, vertices per cell)
     times: list = field(default_factory=list)
     values: dict = field(default_factory=dict)    # attribute name -> one array per time
-    centers: dict = field(default_factory=dict)   # attribute name -> "Node" or "Cell"
 
 
 def _h5_path(item) -> str:
     return item.text.strip().split(":", 1)[1]
 
 
-def read_xdmf(path: Path) -> XdmfFields:
-    """Every temporal grid of an XDMF file and the HDF5 data it names (FileNotFoundError if absent;
-    ValueError or KeyError if the XML or the HDF5 file does not hold what it says)."""
+def read_xdmf(path: Path, names=None) -> XdmfFields:
+    """Every temporal grid of an XDMF file and the HDF5 data it names, of the attributes `names` (default
+    all): FileNotFoundError if absent, ValueError or KeyError if the XML or the HDF5 file does not hold
+    what it says."""
     import h5py
 
     path = Path(path)
@@ -57,8 +57,8 @@ def read_xdmf(path: Path) -> XdmfFields:
             t = float(g.find("Time").get("Value"))
             for attr in g.findall("Attribute"):
                 name = attr.get("Name")
-                out.centers[name] = attr.get("Center")
-                out.values.setdefault(name, []).append(np.asarray(h5[_h5_path(attr.find("DataItem"))]))
+                if names is None or name in names:
+                    out.values.setdefault(name, []).append(np.asarray(h5[_h5_path(attr.find("DataItem"))]))
             if t not in times:
                 times.append(t)
     out.times = times

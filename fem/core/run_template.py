@@ -163,7 +163,7 @@ class RunProblem:
 
     comm = None
     stepper = None          # a fem.core.stepping.Stepper, built by build()
-    times: list = []        # the output times
+    times: list             # the output times
     done: int = 0           # output times already written (restored from a checkpoint)
     result = None           # what the run returns (its .summary and .out_dir are set by execute)
 

@@ -16,7 +16,6 @@ solution (where one exists) and the wall time.  Verdicts:
 """
 from __future__ import annotations
 
-import copy
 import logging
 import time
 import tomllib
@@ -121,7 +120,7 @@ def scene_of(case):
                                       "output": {"times": list(case.times), "fields": False}}, name=case.name)
     from fem.open_cell import scene
 
-    data = copy.deepcopy(tomllib.loads(BASE.read_text()))
+    data = tomllib.loads(BASE.read_text())
     for key, value in case.changes.items():
         section, name = key.split(".")
         data.setdefault(section, {})[name] = value

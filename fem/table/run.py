@@ -14,6 +14,7 @@ from mpi4py import MPI
 from fem.core import scene_file
 from fem.core.errors import SceneError, SolverError
 from fem.core.run_template import Progress, RunProblem, execute, summary_of_run
+from fem.table import checkpoint as ckpt_mod
 from fem.table.output import CanonicalTable, TableXDMF, _write_outputs
 from fem.table.scene import TableScene, field_function
 from fem.table.stepper import TableStepper
@@ -81,8 +82,6 @@ def run(sc: TableScene, out=None, overwrite: bool = False, progress: bool = Fals
     """Run a 2-D scene; with `out`, write fields.xdmf, table.xdmf, outflow.csv, summary.json and a
     checkpoint there.  With `restart`, continue from that folder's checkpoint.  SIGINT and SIGTERM stop
     the run after a complete step, with a checkpoint and the partial outputs (RunInterrupted)."""
-    from fem.table import checkpoint as ckpt_mod
-
     comm = comm or MPI.COMM_WORLD
     wall0 = time.perf_counter()
     ckpt = ckpt_mod.TableCheckpoint(Path(restart), comm) if restart is not None else None
@@ -179,8 +178,6 @@ class TableRun(RunProblem):
             self.writer.write(t, h, R)
 
     def save(self, path: Path, t: float, done: int) -> None:
-        from fem.table import checkpoint as ckpt_mod
-
         ckpt_mod.save(path, self.sc, self.stepper, self.table, self.result, t, done, self.mass0)
 
     def conclude(self, stop, done: int, solve: float) -> dict:

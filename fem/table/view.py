@@ -47,7 +47,7 @@ def read_frames(folder: Path) -> Frames:
     if not path.is_file():
         raise SceneError(f"{folder} has no fields.h5 (was output.fields false?)")
     try:
-        data = read_xdmf(Path(folder) / "fields.xdmf")
+        data = read_xdmf(Path(folder) / "fields.xdmf", names=("h", "R"))       # not |∇h| and Q(R)s
     except (OSError, KeyError, ValueError, AttributeError) as exc:
         raise SceneError(f"{path}: not a readable 2-D field file ({exc})") from None
     return Frames(data.geometry[:, :2], data.topology, data.times, data.values.get("h", []), data.values.get("R", []))

@@ -43,7 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", help="output folder (default results/<scene name>-work-precision)")
     c.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a scene value")
     c.add_argument("--schemes", help="comma-separated methods (default: all): " + ", ".join(_method_names())
-                   + "; on a 2-D scene: dg-p0-ssp, dg-p1-ssp, cartesian-muscl")
+                   + "; on a 2-D scene: fv-muscl, dg-p0-ssp, dg-p1-ssp, cartesian-muscl")
     c.add_argument("--cells", help="comma-separated mesh ladder for every FE scheme (default: one per scheme); "
                                    "on a 2-D scene, cells along the table's length")
     c.add_argument("--baseline-cells", help="comma-separated mesh ladder for the baselines")

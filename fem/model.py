@@ -36,6 +36,30 @@ from dataclasses import dataclass
 from fem.core.errors import SceneError
 
 
+def law_speed(c: float, delta: float, alpha: float, R: float) -> float:
+    """v(R) = c (R + δ)^α of a velocity law's `speed_law()` (plain arithmetic: compiled loops wrap it)."""
+    if alpha == 1.0:
+        return c * (R + delta)
+    if alpha == 0.0:
+        return c
+    return c * (R + delta) ** alpha
+
+
+def law_flux(c: float, delta: float, alpha: float, R: float) -> float:
+    """Q(R) = ∫₀^R v of a velocity law's `speed_law()`, in the arithmetic of that law's `flux`."""
+    if alpha == 1.0:
+        return c * (0.5 * R * R + delta * R)
+    if alpha == 0.0:
+        return c * R
+    a1 = alpha + 1.0
+    return c * ((R + delta) ** a1 - delta ** a1) / a1
+
+
+def interpolated_rate(v_uh: float, xi_prime: float, R: float) -> float:
+    """The interpolated exchange E(R) = v_uh R/(R + ξ') (plain arithmetic: compiled loops wrap it)."""
+    return v_uh * R / (R + xi_prime)
+
+
 @dataclass(frozen=True)
 class LinearVelocity:
     """Linear velocity profile v(R) = Γ(R + d) (seed Eq. vdefinitif)."""
@@ -114,7 +138,7 @@ class InterpolatedExchange:
     xi_prime: float
 
     def rate(self, R):
-        return self.v_uh * R / (R + self.xi_prime)
+        return interpolated_rate(self.v_uh, self.xi_prime, R)
 
     def max_rate(self) -> float:
         return self.v_uh

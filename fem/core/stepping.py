@@ -249,13 +249,18 @@ class Stepper:
         return self.ts.getStepNumber()
 
 
-def ssp_defaults() -> None:
-    """fem's default SSP method, rks3 with 4 stages (coefficient 2), unless the options name another."""
+_SET_BY_FEM: dict = {}         # the SSP options fem set as its defaults, with their values
+
+
+def ssp_defaults(kind: str = "rks3", stages: int = 4) -> None:
+    """An SSP method as the default (fem's: rks3 with 4 stages, coefficient 2), unless the user's PETSc
+    options name one; a default fem set before (another stepper's, still at fem's value) is replaced."""
     opts = PETSc.Options()
-    if not opts.hasName("ts_ssp_type"):
-        opts.setValue("ts_ssp_type", "rks3")
-    if not opts.hasName("ts_ssp_nstages"):
-        opts.setValue("ts_ssp_nstages", 4)
+    for name, value in (("ts_ssp_type", kind), ("ts_ssp_nstages", str(stages))):
+        ours = name in _SET_BY_FEM and opts.hasName(name) and opts.getString(name) == _SET_BY_FEM[name]
+        if not opts.hasName(name) or ours:
+            opts.setValue(name, value)
+            _SET_BY_FEM[name] = value
 
 
 def ssp_coefficient() -> float:

@@ -416,13 +416,16 @@ def run_report(scene: Scene, out: Path, chosen: list[Method], until: str, repeat
 
 # -- 2-D scenes: the tables with an exact solution -----------------------------------------
 TABLE_LEVELS = (1e-2, 3e-3)
-TABLE_FE_METHODS = (Method("dg-p0-ssp", (), "dg", 0, "ssp"), Method("dg-p1-ssp", (), "dg", 1, "ssp"))
+TABLE_FE_METHODS = (Method("fv-muscl", (), "fv", 0, "ssp"), Method("dg-p0-ssp", (), "dg", 0, "ssp"),
+                    Method("dg-p1-ssp", (), "dg", 1, "ssp"))
 TABLE_BASELINE = Method("cartesian-muscl", ())
 TABLE_METHODS = {m.name: m for m in TABLE_FE_METHODS + (TABLE_BASELINE,)}
 # the default ladders (cells along L): the strip's L = 100 d, the cone's radius 40 d
 TABLE_LADDERS = {"strip": {"dg-p0-ssp": (40, 57, 80, 113), "dg-p1-ssp": (40, 57, 80, 113),
+                     "fv-muscl": (40, 57, 80, 113, 160, 226),
                      "cartesian-muscl": (40, 57, 80, 113, 160, 226, 320)},
-           "cone": {"dg-p0-ssp": (13, 19, 27, 38), "dg-p1-ssp": (13, 19, 27, 38, 54),
+           "cone": {"fv-muscl": (13, 19, 27, 38, 54, 76), "dg-p0-ssp": (13, 19, 27, 38),
+                    "dg-p1-ssp": (13, 19, 27, 38, 54),
                     "cartesian-muscl": (20, 40, 80, 160)}}
 TABLE_COLUMNS = ("scheme", "kind", "cells", "cell_size", "dofs", "steps", "wall_s", "setup_s", "rel_l1_R", "rel_l1_h",
            "rel_l1_R_full", "steps_full", "wall_full_s", "mass_balance")
@@ -510,7 +513,7 @@ def _table_fe_run(ref: TableReference, m: Method, cells: int, times, comm) -> di
     cell = ref.L / cells
     sc = dataclasses.replace(
         sc, name=f"{sc.name}-{m.name}-{cells}", table=dataclasses.replace(sc.table, cell_size=cell),
-        scheme=dataclasses.replace(sc.scheme, degree=m.degree),
+        scheme=dataclasses.replace(sc.scheme, degree=m.degree, layer=m.family),
         output=dataclasses.replace(sc.output, times=tuple(repr(float(t)) for t in times), fields=False))
     t0 = time.perf_counter()
     r = table_run.run(sc, comm=comm)

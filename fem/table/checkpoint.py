@@ -59,7 +59,7 @@ def save(path: Path, sc, stepper, table, result, t: float, done: int, mass0: flo
     outflow = stepper.outflow()
     key = scene_key(sc, stepper.comm.bcast(mesh_hash(table), root=0))
     attrs = dict(kind=KIND, t=float(t), step=stepper.steps, mass0=float(mass0), min_R=float(stepper.min_R),
-                 frames=int(done), scene=key)
+                 frames=int(done), scene=key, stage_evaluations=int(stepper.stage_evaluations))
 
     def fill(h5):
         h5.attrs.update(attrs)
@@ -105,7 +105,8 @@ class TableCheckpoint:
         try:
             with h5py.File(path, "r") as h5:
                 verify(h5, path, kind=KIND)
-                attrs = {k: h5.attrs[k] for k in ("t", "step", "mass0", "min_R", "frames", "scene")}
+                attrs = {k: h5.attrs[k] for k in ("t", "step", "mass0", "min_R", "frames", "scene",
+                                                      "stage_evaluations")}
                 times = np.asarray(h5["frames/times"], dtype=float)
                 attrs["frame_times"] = list(times)
                 return {"attrs": attrs,
@@ -137,6 +138,7 @@ class TableCheckpoint:
         R[surf.cells_R] = table.scatter_cell_rows(d["R"] if d else None)
         stepper.resume(h, R, d["outflow"] if d else None, self.t, int(self.attrs["step"]),
                        float(self.attrs["min_R"]))
+        stepper.stage_evaluations = int(self.attrs["stage_evaluations"])
         result.frames["h"] = [table.scatter_vertices(d["frames_h"][k] if d else None)
                               for k in range(len(self.frame_times))]
         result.frames["R"] = []

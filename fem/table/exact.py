@@ -25,12 +25,13 @@ MODEL = {"exchange": "saturated", "velocity": "linear", "v_uh": 3.0, "eta": 0.1,
 
 
 def strip_scene(angle: float = 0.0, cell: float = 1.25, degree: int = 0, width: float = 10.0,
-                length: float = 100.0, times=("t1", "t2")) -> table_scene.TableScene:
+                length: float = 100.0, times=("t1", "t2"), layer: str = "dg") -> table_scene.TableScene:
     return table_scene.from_dict({
         "model": dict(MODEL),
         "table": {"shape": "rectangle", "size": [width, length], "cell_size": cell, "angle": angle,
                   "walls": ["left", "right", "top"]},
-        "heap": {"h0": "theta_max * delta"}, "scheme": {"degree": degree}, "output": {"times": list(times)},
+        "heap": {"h0": "theta_max * delta"}, "scheme": {"degree": degree, "layer": layer},
+        "output": {"times": list(times)},
     }, name=f"strip{angle:g}")
 
 
@@ -65,10 +66,11 @@ def strip_errors(sc: table_scene.TableScene):
 
 
 def cone_scene(cell: float = 2.0, degree: int = 0, radius: float = 40.0,
-               times=("0.5*t1", "t1", "t2", "t2 + 0.25*(t_end - t2)"), direction: str = "vertex") -> table_scene.TableScene:
+               times=("0.5*t1", "t1", "t2", "t2 + 0.25*(t_end - t2)"), direction: str = "vertex",
+               layer: str = "dg") -> table_scene.TableScene:
     return table_scene.from_dict({
         "model": dict(MODEL), "table": {"shape": "disc", "size": [radius], "cell_size": cell},
-        "heap": {"h0": "theta_max * delta"}, "scheme": {"degree": degree, "direction": direction},
+        "heap": {"h0": "theta_max * delta"}, "scheme": {"degree": degree, "direction": direction, "layer": layer},
         "output": {"times": list(times)},
     }, name="cone")
 

@@ -106,7 +106,7 @@ class TableRun(RunProblem):
         names = sc.names()
         self.surf = surf = TableScheme(mesh, tags, sides, sc.table_model(), degree=sc.scheme.degree,
                                        direction=sc.scheme.direction, hamiltonian=sc.scheme.hamiltonian,
-                                       assembler=sc.scheme.assembler)
+                                       assembler=sc.scheme.assembler, layer=sc.scheme.layer)
         if not sides.open_tags and sc.heap.source in (0, 0.0):
             raise SceneError("the table has no open edge and the heap no source: nothing can move; "
                              "open a side (table.walls) or pour (heap.source)")
@@ -203,6 +203,7 @@ class TableRun(RunProblem):
             {"triangles": self.quality["triangles"], "vertices": self.vertices, "dofs_R": comm.allreduce(surf.nR),
              "mass_initial": self.mass0, "mass_final": mass, "poured": poured_total,
              "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
+             "stage_evaluations": stepper.stage_evaluations,
              "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
              "mesh_quality": self.quality, "events": self.events, "times": self.times[:done]})
 

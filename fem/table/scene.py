@@ -23,6 +23,8 @@ A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
     epsilon = 1e-3           # the direction's regularisation, ε/θ_n
     assembler = "fused"      # the R form: FFCx's kernels in one numba loop (fem.table.compiled_stage), or
                              # "dolfinx" (DOLFINx's assembler, the reference; equal to 1e-14)
+    layer = "dg"             # R as the DG forms of `degree`, or "fv": one mean per triangle, a limited linear
+                             # reconstruction and midpoint fluxes (fem.table.finite_volume)
     [output]
     times = ["t2", "t_end"]  # numbers or expressions of t1, t_exit, t2, t_end: the events of the
                              # 1-D open cell of length δ_max (the largest distance to an open edge)
@@ -64,6 +66,8 @@ class TableSchemeSpec:
     step_fraction: float = 0.9       # Δt as a fraction of the stable step (the SSP coefficient × forward Euler's)
     epsilon: float = 1e-3            # the direction's regularisation, ε/θ_n
     assembler: str = "fused"         # the R form: FFCx's kernels in one numba loop, or "dolfinx" (the reference)
+    layer: str = "dg"                # R as DG-P0/P1 forms ("dg"), or a finite volume with a limited linear
+                                     # reconstruction and midpoint fluxes ("fv", fem.table.finite_volume)
 
 
 @dataclass(frozen=True)
@@ -168,7 +172,7 @@ def _typed(sec, key, value, annotation):
 
 def _validate(sc: TableScene) -> None:
     s = sc.scheme
-    check_scheme_options(s.degree, s.direction, s.hamiltonian, s.assembler)
+    check_scheme_options(s.degree, s.direction, s.hamiltonian, s.assembler, s.layer)
     if not (0 < s.step_fraction <= 1):
         raise SceneError(f"scheme.step_fraction must be in (0, 1] (1 is the monotone bound), got {s.step_fraction}")
     if not (0 < s.epsilon < 0.1):

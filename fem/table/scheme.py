@@ -85,7 +85,7 @@ from mpi4py import MPI
 from fem.core import compat
 from fem.core.errors import SceneError
 from fem.table.options import check_scheme_options
-from fem.model import InterpolatedExchange, Model, SaturatedExchange
+from fem.model import InterpolatedExchange, Model, SaturatedExchange, interpolated_rate
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +131,20 @@ def sector_descent(ux, uy, wx, wy, dj, dl):
     cw = -(gx * wy - gy * wx)                       # (−∇) × w
     if cu * orient >= 0.0 and cw * orient >= 0.0:   # −∇ points into the sector
         val = max(val, math.sqrt(gx * gx + gy * gy))
+    return val
+
+
+@numba.njit(cache=True, inline="always")
+def sector_descent_pre(ux, uy, wx, wy, dj, dl, inv_u, inv_w, inv_orient):
+    """`sector_descent` with the triangle's precomputed 1/|u|, 1/|w| and 1/(u × w)."""
+    gx, gy = (dj * wy - dl * uy) * inv_orient, (ux * dl - wx * dj) * inv_orient
+    val = max(-dj * inv_u, -dl * inv_w)
+    cu = -(ux * gy - uy * gx)                       # u × (−∇)
+    cw = -(gx * wy - gy * wx)                       # (−∇) × w
+    if cu * inv_orient >= 0.0 and cw * inv_orient >= 0.0:
+        g2 = gx * gx + gy * gy
+        if g2 > val * val or val < 0.0:
+            val = math.sqrt(g2)
     return val
 
 
@@ -294,6 +308,90 @@ def limit_to_bounds(cells_h, cells_R, R, means, neg_lo, hi):
                 R[j] = m + alpha * (R[j] - m)
 
 
+_interpolated_rate = numba.njit(cache=True, inline="always")(interpolated_rate)
+
+
+@numba.njit(cache=True)
+def heap_cells(X, cells, h, g, node_of_vertex, corrected, areas, cells_R, R, H, layer, means, inv_len, inv_orient):
+    """One pass over the owned triangles: H[i] ← the (corrected) 1-ring Hopf–Lax descent of every vertex
+    as a maximum over its triangles (`corrected_descent`, `steepest_descent`); layer[i] ← Σ |T| max(R̄_T, 0)
+    (`layer_sums`), means[c] ← R̄_T.  The curvature correction of an edge is the same seen from either
+    end (its three estimates change sign and order together), so each edge's is computed once per
+    triangle.  g: the vertex-averaged gradients in the rows node_of_vertex[i]; inv_len[c, k]: 1/the length
+    of the edge opposite corner k, inv_orient[c]: 1/(twice the signed area)."""
+    H[:] = 0.0
+    layer[:] = 0.0
+    m = cells_R.shape[1]
+    corr = np.zeros(3)
+    for c in range(cells.shape[0]):
+        total = 0.0
+        for k in range(m):
+            total += R[cells_R[c, k]]
+        mean = total / m
+        means[c] = mean
+        w = areas[c] * max(mean, 0.0)
+        for k in range(3):
+            layer[cells[c, k]] += w
+        for k in range(3):                      # the edge opposite corner k
+            a, b = cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
+            if corrected:
+                ga, gb = node_of_vertex[a], node_of_vertex[b]
+                ux, uy = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
+                dh = h[b] - h[a]
+                gi = g[ga, 0] * ux + g[ga, 1] * uy
+                gj = g[gb, 0] * ux + g[gb, 1] * uy
+                corr[k] = minmod3(0.5 * (gj - gi), dh - gi, gj - dh)
+            else:
+                corr[k] = 0.0
+        for k in range(3):
+            i, j, l = cells[c, k], cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
+            ux, uy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
+            wx, wy = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1]
+            dj = h[j] - h[i] - corr[(k + 2) % 3]
+            dl = h[l] - h[i] - corr[(k + 1) % 3]
+            H[i] = max(H[i], sector_descent_pre(ux, uy, wx, wy, dj, dl, inv_len[c, (k + 2) % 3],
+                                                inv_len[c, (k + 1) % 3], inv_orient[c]))
+
+
+@numba.njit(cache=True)
+def heap_vertices_and_cells(H, layer, weight, fixed, theta_n, saturated, v_uh, xi_prime, d_deposit, cells, means,
+                            uniform_erosion, ero, dep, dh, exch):
+    """The vertex rates (`vertex_exchange`, E from the mean layer R̄_i = layer/weight, in place) and the
+    triangles' exchange sources (`exchange_to_cells`)."""
+    for i in range(H.shape[0]):
+        mean = layer[i] / weight[i] if weight[i] > 0 else layer[i]
+        layer[i] = mean
+        if saturated:
+            e_ero, e_dep = v_uh, v_uh * min(1.0, mean / d_deposit)
+        else:
+            e_ero = e_dep = _interpolated_rate(v_uh, xi_prime, mean)
+        excess = H[i] - theta_n
+        ero[i] = e_ero * excess if excess > 0.0 else 0.0
+        dep[i] = -e_dep * excess if excess < 0.0 else 0.0
+        if fixed[i]:
+            ero[i] = dep[i] = 0.0
+        if i < dh.shape[0]:
+            dh[i] = dep[i] - ero[i]
+    exchange_to_cells(cells, means, layer, ero, dep, uniform_erosion, exch)
+
+
+@numba.njit(cache=True)
+def heap_stage(X, cells, cells_g, h, g, weight_g, node_of_vertex, corrected, continuous, areas, cells_R, R, H,
+               layer, means, weight, fixed, theta_n, saturated, v_uh, xi_prime, d_deposit, uniform_erosion, ero, dep,
+               dh, exch, inv_len, inv_orient):
+    """The whole heap part of a stage on one rank, in one call: the vertex gradients (if the direction or
+    the Hamiltonian needs them), `heap_cells`, `heap_vertices_and_cells`."""
+    if continuous or corrected:
+        vertex_gradient_sums(X, cells, cells_g, areas, h, g)
+        for r in range(g.shape[0]):
+            if weight_g[r, 0] > 0:
+                g[r, 0] /= weight_g[r, 0]
+                g[r, 1] /= weight_g[r, 0]
+    heap_cells(X, cells, h, g, node_of_vertex, corrected, areas, cells_R, R, H, layer, means, inv_len, inv_orient)
+    heap_vertices_and_cells(H, layer, weight, fixed, theta_n, saturated, v_uh, xi_prime, d_deposit, cells, means,
+                            uniform_erosion, ero, dep, dh, exch)
+
+
 @dataclass(frozen=True)
 class Sides:
     """The named sides of a table: facet tag → (name, open?)."""
@@ -319,8 +417,10 @@ class TableScheme:
     """
 
     def __init__(self, mesh, facet_tags, sides: Sides, smodel: TableModel, source=None, degree: int = 0,
-                 direction: str = "vertex", hamiltonian: str = "corrected", assembler: str = "fused"):
-        check_scheme_options(degree, direction, hamiltonian, assembler)
+                 direction: str = "vertex", hamiltonian: str = "corrected", assembler: str = "fused",
+                 layer: str = "dg"):
+        check_scheme_options(degree, direction, hamiltonian, assembler, layer)
+        self.layer = layer
         self.corrected = hamiltonian == "corrected"
         self.mesh, self.facet_tags, self.sides, self.smodel = mesh, facet_tags, sides, smodel
         self.comm = mesh.comm
@@ -370,6 +470,12 @@ class TableScheme:
         nv = len(self.h.x.array)
         self._ero, self._dep = np.zeros(nv), np.zeros(nv)
         self._no_rate = np.zeros(1)
+        self._no_g, self._no_node = np.zeros((1, 2)), np.zeros(1, np.int64)
+        P = self.X[self.cells_h]                   # the corners' fixed geometry (`heap_cells`)
+        self._inv_len = np.ascontiguousarray(1.0 / np.stack(
+            [np.linalg.norm(P[:, (k + 2) % 3] - P[:, (k + 1) % 3], axis=1) for k in range(3)], axis=1))
+        self._inv_orient = 1.0 / ((P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1])
+                                  - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0]))
         if degree == 1:
             self._lo = compat.function(self.Vh, "minus_lower_bound")
             self._hi = compat.function(self.Vh, "upper_bound")
@@ -383,6 +489,7 @@ class TableScheme:
             self._weight_g = self._weight[node][:, None]
             self._node_of_vertex = np.empty_like(node)          # vertex i's row in grad_h
             self._node_of_vertex[node] = np.arange(len(node))
+        self.rhs_R = None
         self._forms(ufl.TestFunction(self.VR))
         self.source = source
         # step bounds: altitudes (the h scheme) and area/perimeter (the transport; a third for DG-P1)
@@ -396,11 +503,16 @@ class TableScheme:
         self.d_deposit = smodel.deposit_scale
         self._positive = float(m.exchange_rate(0.0)) == 0.0
         self._uniform_erosion = not self._positive             # saturated: erosion starts on R = 0
-        if assembler == "fused":                                # the R form's kernels in one numba loop
+        self.fused = self.fv = None
+        if layer == "fv":                                       # the finite volume (fem.table.finite_volume)
+            from fem.table.finite_volume import FiniteVolumeLayer
+            self.fv = FiniteVolumeLayer(self)
+            self._fv_source = np.zeros(ncells)
+            if assembler == "dolfinx":
+                self._fv_reference_forms()
+        elif assembler == "fused":                              # the R form's kernels in one numba loop
             from fem.table.compiled_stage import FusedTransport
             self.fused = FusedTransport(self)
-        else:                                                   # DOLFINx's assembler (the reference)
-            self.fused = None
 
     def _vertex_weight(self, cells) -> np.ndarray:
         """Σ |T| over the triangles at each local vertex, over every rank."""
@@ -443,6 +555,11 @@ class TableScheme:
         # facets, open edges), so that a round-off undershoot carries no negative mass anywhere
         Q = (lambda r: m.flux(ufl.max_value(r, 0.0))) if positive else m.flux
         s = self.direction()
+        self.slope_expr = ufl.sqrt(ufl.dot(ufl.grad(self.h), ufl.grad(self.h)))
+        self.flux_expr = Q(R) * s
+        self._Q = Q
+        if self.layer == "fv":                  # the forms are the reference path's (`_fv_reference_forms`)
+            return
         ds = compat.ds_measure(self.mesh, self.facet_tags)
         transport = dg_transport(R, wR, Q, s, n, [ds(t) for t in self.sides.open_tags])
         self.rhs_R_form = -transport + (self.exch + self.f) * wR * ufl.dx
@@ -450,8 +567,25 @@ class TableScheme:
         self.rhs_R = compat.compile_form(self.rhs_R_form, flags=native)
         self.outflow_forms = {t: compat.compile_form(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t), flags=native)
                               for t in self.sides.open_tags}
-        self.slope_expr = ufl.sqrt(ufl.dot(ufl.grad(self.h), ufl.grad(self.h)))
-        self.flux_expr = Q(R) * s
+
+    def _fv_reference_forms(self) -> None:
+        """The finite volume's UFL definition (fem.table.finite_volume.layer_form) on the reconstruction
+        R_rec (DG-P1), with the one-point rule on the facets: DOLFINx assembles it (the reference path)."""
+        from fem.table.finite_volume import layer_form
+
+        self.V1 = compat.space_on(self.mesh, "DG", 1)
+        self.R_rec = compat.function(self.V1, "R_reconstructed")
+        self._rec_dofs = compat.cell_dofs(self.V1, self.ncells)
+        n, s, Q = ufl.FacetNormal(self.mesh), self.direction(), self._Q
+        one_point = {"quadrature_degree": 1}
+        dS = ufl.Measure("dS", domain=self.mesh, metadata=one_point)
+        ds = ufl.Measure("ds", domain=self.mesh, subdomain_data=self.facet_tags, metadata=one_point)
+        dx = ufl.Measure("dx", domain=self.mesh)
+        opens = [ds(t) for t in self.sides.open_tags]
+        self.rhs_R_form = layer_form(self.R_rec, ufl.TestFunction(self.V0), Q, s, n, opens, self.exch, self.f, dx, dS)
+        self.rhs_R = compat.compile_form(self.rhs_R_form)
+        self.outflow_forms = {t: compat.compile_form(Q(self.R_rec) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
+                              for t in self.sides.open_tags}
 
     # -- the right-hand side ----------------------------------------------------------------
     def load(self, h: np.ndarray, R: np.ndarray) -> None:
@@ -465,30 +599,35 @@ class TableScheme:
         compat.scatter_forward(self.R)
 
     def exchange(self, dh: np.ndarray) -> None:
-        """dh ← dh/dt at the owned vertices (0 on open edges); self.exch ← the R source on the triangles."""
+        """dh ← dh/dt at the owned vertices (0 on open edges); self.exch ← the R source on the triangles;
+        the vertex gradients (grad_h) too where the direction or the Hamiltonian reads them.  One compiled
+        call on one rank (`heap_stage`); on several, its passes with the reductions between them."""
         m, theta_n = self.smodel.model, self.smodel.theta_n
+        ex = m.exchange
+        saturated = isinstance(ex, SaturatedExchange)
+        xi_prime = 0.0 if saturated else ex.xi_prime
         h, R = self.h.x.array, self.R.x.array
-        H = self._Hf.x.array
-        if self.corrected:
-            if not self.continuous_direction:
-                self.update_direction()
-            g = self.grad_h.x.array.reshape(-1, 2)[self._node_of_vertex]
-            corrected_descent(self.X, self.cells_h, h, g, H)
+        H, layer = self._Hf.x.array, self._meanf.x.array
+        needs_g = self.continuous_direction or self.corrected
+        g = self.grad_h.x.array.reshape(-1, 2) if needs_g else self._no_g
+        weight_g = self._weight_g if needs_g else self._no_g
+        node = self._node_of_vertex if needs_g else self._no_node
+        cells_g = self.cells_g if needs_g else self.cells_h
+        if self.comm.size == 1:
+            heap_stage(self.X, self.cells_h, cells_g, h, g, weight_g, node, self.corrected, self.continuous_direction,
+                       self.areas_cell, self.cells_R, R, H, layer, self._Rcell, self._weight, self._fixed_mask,
+                       theta_n, saturated, ex.v_uh, xi_prime, self.d_deposit, self._uniform_erosion, self._ero,
+                       self._dep, dh[: self.nh], self._exch_cell, self._inv_len, self._inv_orient)
         else:
-            steepest_descent(self.X, self.cells_h, h, H)
-        compat.ghost_reduce(self._Hf, "max")
-        mean = self._meanf.x.array
-        layer_sums(self.cells_h, self.cells_R, self.areas_cell, R, self._Rcell, mean)
-        compat.ghost_reduce(self._meanf, "add")
-        np.divide(mean, self._weight, out=mean, where=self._weight > 0)
-        saturated = isinstance(m.exchange, SaturatedExchange)
-        if saturated:
-            E, v_uh = self._no_rate, m.exchange.v_uh
-        else:                                   # the model's law (fem.model), at the mean layers
-            E, v_uh = np.broadcast_to(np.asarray(m.exchange_rate(mean), dtype=float), mean.shape), 0.0
-        vertex_exchange(H, mean, self._fixed_mask, theta_n, E, saturated, v_uh, self.d_deposit,
-                        self._ero, self._dep, dh[: self.nh])
-        exchange_to_cells(self.cells_h, self._Rcell, mean, self._ero, self._dep, self._uniform_erosion, self._exch_cell)
+            if needs_g:
+                self.update_direction()
+            heap_cells(self.X, self.cells_h, h, g, node, self.corrected, self.areas_cell, self.cells_R, R, H, layer,
+                       self._Rcell, self._inv_len, self._inv_orient)
+            compat.ghost_reduce(self._Hf, "max")
+            compat.ghost_reduce(self._meanf, "add")
+            heap_vertices_and_cells(H, layer, self._weight, self._fixed_mask, theta_n, saturated, ex.v_uh, xi_prime,
+                                    self.d_deposit, self.cells_h, self._Rcell, self._uniform_erosion, self._ero,
+                                    self._dep, dh[: self.nh], self._exch_cell)
         self.exch.x.array[self.cells_0] = self._exch_cell
 
     def update_direction(self) -> None:
@@ -503,11 +642,12 @@ class TableScheme:
         """dh/dt and dR/dt of the state (h, R: owned entries); the outflow rate of each open side if
         asked (collective: every rank computes it, `outflow` may be empty)."""
         self.load(h, R)
-        if self.continuous_direction:
-            self.update_direction()
         self.exchange(dh)
         if self.source is not None:
             self.f.x.array[self.cells_0] = self.source(t)
+        if self.fv is not None:
+            self._fv_rates(dR, outflow)
+            return
         if self.fused is not None:
             local = self.fused(dR)
             if outflow is not None and self.sides.open_tags:
@@ -522,6 +662,33 @@ class TableScheme:
                 value = compat.assemble_scalar(self.outflow_forms[t_])
                 if k < len(outflow):
                     outflow[k] = value
+
+    def _fv_rates(self, dR: np.ndarray, outflow) -> None:
+        """The finite volume's dR/dt: compiled (fem.table.finite_volume), or DOLFINx's assembly of its form."""
+        fv = self.fv
+        if self.rhs_R is not None:                      # the reference path
+            Rrec = self.R_rec.x.array
+            Rrec[self._rec_dofs] = fv.reconstruction_values(self.R.x.array)
+            compat.scatter_forward(self.R_rec)
+            b = compat.assemble_vector_array(self.rhs_R)[: self.nR]
+            self.inverse_mass(b, dR)
+            local = np.array([compat.assemble_scalar(self.outflow_forms[t]) for t in self.sides.open_tags])
+            if outflow is not None:
+                outflow[:] = local[: len(outflow)]
+            return
+        src = self._fv_source
+        np.add(self._exch_cell, self.f.x.array[self.cells_0], out=src)
+        if self.continuous_direction:
+            g_vertex, g_cell = self.grad_h.x.array.reshape(-1, 2), fv.grad
+        else:
+            from fem.table.finite_volume import cell_gradients
+            g_vertex, g_cell = fv.grad, fv.cell_g
+            cell_gradients(self.X, fv.cells_all, self.h.x.array, g_cell)
+        local = fv(dR, g_vertex, g_cell, src)
+        if outflow is not None and self.sides.open_tags:
+            total = np.empty(len(self.sides.open_tags))
+            self.comm.Allreduce(local[: len(total)], total, op=MPI.SUM)
+            outflow[:] = total[: len(outflow)]
 
     def inverse_mass(self, b: np.ndarray, dR: np.ndarray) -> None:
         """dR ← M⁻¹ b on the owned triangles (DOLFINx's path; the fused stage applies it itself)."""
@@ -545,6 +712,13 @@ class TableScheme:
             transport /= 3.0
         static = self.min_altitude / E
         return min(transport, static)
+
+    def fv_stable_dt(self) -> float:
+        """The finite volume's forward-Euler bound after a rate evaluation: 1/max λ_T over the triangles
+        (fem.table.finite_volume), and the heap's altitude bound (collective)."""
+        top = self.comm.allreduce(float(self.fv.top_rate), op=MPI.MAX)
+        static = self.min_altitude / self.smodel.model.exchange.max_rate()
+        return min(1.0 / top if top > 0 else np.inf, static)
 
     # -- diagnostics -------------------------------------------------------------------------
     def mass(self, h: np.ndarray, R: np.ndarray) -> float:

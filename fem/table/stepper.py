@@ -36,14 +36,20 @@ class TableControl:
 
     def dt(self, R_top: float) -> float:
         st = self.st
+        if st.surf.fv is not None:             # each triangle's own bound, from the state's rates
+            return st.step_fraction * st.ssp * st.rate_bound()
         return st.step_fraction * st.ssp * st.surf.stable_dt_at(R_top)
 
 
 class TableStepper(stepping.Stepper):
-    """The table's TS (SSP Runge–Kutta, rks3 with 4 stages unless the PETSc options name another) on
-    `fem.core.stepping.Stepper`, over the state (h, R, cumulative outflow of each open side): the owned
-    vertices and triangles of each rank, the outflow on rank 0.  `records` are called after every
-    accepted step with the stepper."""
+    """The table's TS (SSP Runge–Kutta unless the PETSc options name another: rks3 with 4 stages for the
+    DG layers, rks2 with 10 stages, coefficient 9, for the finite volume) on `fem.core.stepping.Stepper`,
+    over the state (h, R, cumulative outflow of each open side): the owned vertices and triangles of
+    each rank, the outflow on rank 0.  `records` are called after every accepted step with the stepper.
+
+    The finite volume's step comes from the rates of the accepted state (each triangle's bound,
+    fem.table.finite_volume); that evaluation is kept, and the next step's first stage, at the same
+    state, reuses it.  `stage_evaluations` counts the triangle-stage evaluations (over every rank)."""
 
     def __init__(self, surf, h0, R0, step_fraction: float, progress=None, stop_flag=None, records=()):
         from petsc4py import PETSc
@@ -58,7 +64,13 @@ class TableStepper(stepping.Stepper):
         x[: self.nh], x[self.nh: self.nh + self.nR], x[self.nh + self.nR:] = h0[: self.nh], R0[: self.nR], 0.0
         self.F = self.X.duplicate()
         self.ts.setType("ssp")
-        stepping.ssp_defaults()
+        if surf.fv is not None:
+            stepping.ssp_defaults("rks2", 10)
+        else:
+            stepping.ssp_defaults()
+        self.triangles = self.comm.allreduce(surf.ncells)
+        self.stage_evaluations = 0
+        self._cached = None
         self.ts.setRHSFunction(self._rhs, self.F)
         self.control = TableControl(self)
         self.start(self.control, stepping.FiniteGuard(
@@ -80,8 +92,31 @@ class TableStepper(stepping.Stepper):
     def _rhs(self, ts, t, X, F) -> None:
         x = X.getArray(readonly=True)
         f = F.getArray()
+        if self._cached is not None:
+            ct, cx, cf = self._cached
+            self._cached = None
+            hit = t == ct and np.array_equal(x, cx)
+            if not self.serial:
+                hit = self.comm.allreduce(hit, op=MPI.LAND)
+            if hit:
+                f[:] = cf
+                return
+        self._evaluate(t, x, f)
+
+    def _evaluate(self, t, x, f) -> None:
         nh, nR = self.nh, self.nR
         self.surf.rates(t, x[:nh], x[nh:nh + nR], f[:nh], f[nh:nh + nR], f[nh + nR:])
+        self.stage_evaluations += self.triangles
+
+    def rate_bound(self) -> float:
+        """The forward-Euler bound of the current state (the finite volume; collective); its rates are
+        kept for the next stage."""
+        x = self.X.getArray(readonly=True).copy()
+        f = np.empty_like(x)
+        t = self.t
+        self._evaluate(t, x, f)
+        self._cached = (t, x, f)
+        return self.surf.fv_stable_dt()
 
     @property
     def state(self):
@@ -97,7 +132,8 @@ class TableStepper(stepping.Stepper):
         if self.nq:
             x[self.nh + self.nR:] = outflow
         self.min_R = float(min_R)
-        self.resume_at(float(t), int(steps), self._dt_of_state())
+        self.resume_at(float(t), int(steps), 0.0)
+        self.dt_next = self._dt_of_state()          # at the checkpoint's time (the finite volume keeps it)
 
     def outflow(self) -> np.ndarray:
         """The cumulative outflow of every open side, on every rank."""

@@ -46,8 +46,9 @@ def test_convergence_on_a_2d_scene_writes_the_report(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "FE / FV" in p.stdout
     rows = list(csv.DictReader(open(out / "work_precision.csv")))
-    assert [r["scheme"] for r in rows] == ["dg-p0-ssp"] * 2 + ["dg-p1-ssp"] * 2 + ["cartesian-muscl"] * 2
-    for name in ("dg-p0-ssp", "dg-p1-ssp", "cartesian-muscl"):
+    names = ("fv-muscl", "dg-p0-ssp", "dg-p1-ssp", "cartesian-muscl")
+    assert [r["scheme"] for r in rows] == [n for n in names for _ in range(2)]
+    for name in names:
         e = [float(r["rel_l1_R"]) for r in rows if r["scheme"] == name]
         assert e[1] < e[0] < 0.05, (name, e)
     info = json.loads((out / "work_precision.json").read_text())

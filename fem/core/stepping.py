@@ -18,6 +18,8 @@ the run stops with that message as a `SolverError`.
 """
 from __future__ import annotations
 
+import contextlib
+
 import logging
 import math
 from dataclasses import dataclass
@@ -249,22 +251,27 @@ class Stepper:
         return self.ts.getStepNumber()
 
 
-_SET_BY_FEM: dict = {}         # the SSP options fem set as its defaults, with their values
-
-
-def ssp_defaults(kind: str = "rks3", stages: int = 4) -> None:
-    """An SSP method as the default (fem's: rks3 with 4 stages, coefficient 2), unless the user's PETSc
-    options name one; a default fem set before (another stepper's, still at fem's value) is replaced."""
+@contextlib.contextmanager
+def ssp_method(kind: str = "rks3", stages: int = 4):
+    """A default SSP method while a TS reads its options (fem's: rks3 with 4 stages, coefficient 2),
+    unless the user's PETSc options name one; fem's defaults are removed afterwards, so that no
+    stepper's default reaches another's."""
     opts = PETSc.Options()
-    for name, value in (("ts_ssp_type", kind), ("ts_ssp_nstages", str(stages))):
-        ours = name in _SET_BY_FEM and opts.hasName(name) and opts.getString(name) == _SET_BY_FEM[name]
-        if not opts.hasName(name) or ours:
+    added = []
+    for name, value in (("ts_ssp_type", kind), ("ts_ssp_nstages", stages)):
+        if not opts.hasName(name):
             opts.setValue(name, value)
-            _SET_BY_FEM[name] = value
+            added.append(name)
+    try:
+        yield
+    finally:
+        for name in added:
+            opts.delValue(name)
 
 
 def ssp_coefficient() -> float:
-    """SSP coefficient of PETSc's TSSSP as set by the options (fem's default: rks3, 4 stages → 2)."""
+    """SSP coefficient of PETSc's TSSSP as set by the options (fem's default: rks3, 4 stages → 2; call it
+    inside `ssp_method` for another default)."""
     opts = PETSc.Options()
     kind = opts.getString("ts_ssp_type", "rks3")
     stages = opts.getInt("ts_ssp_nstages", 4 if kind == "rks3" else 5)

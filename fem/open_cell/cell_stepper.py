@@ -360,8 +360,9 @@ class OpenCellStepper(stepping.Stepper):
         self.dead_zone = None
         if self.scheme.dead_zone and self.scheme.family == "dg" and dead_zone.applies(disc.cell.model, disc.R_in):
             self.dead_zone = dead_zone.DeadZone(disc, self.X.getArray(readonly=True)[: self.n])
-        self.start(OpenCellControl(self), stepping.FiniteGuard(
-            {"h_tilde": disc.h_dofs, "R": disc.R_dofs}, self.comm))
+        with stepping.ssp_method():
+            self.start(OpenCellControl(self), stepping.FiniteGuard(
+                {"h_tilde": disc.h_dofs, "R": disc.R_dofs}, self.comm))
         chosen = self.ts.getType()
         if (chosen in ("ssp", "euler", "rk")) != self.scheme.explicit:
             raise SolverError(f"PETSc option -ts_type {chosen} does not match the scene's scheme.ts = "
@@ -411,8 +412,6 @@ class OpenCellStepper(stepping.Stepper):
             x[self.n] = 0.0
         self.F = self.X.duplicate()
         self.ts.setType(self.scheme.ts)
-        if self.scheme.ts == "ssp":
-            stepping.ssp_defaults()
         if self.fused and self.comm.size == 1:    # TS calls the compiled stage itself (fem.open_cell.native_rhs)
             self.native = native.NativeRHS(self.fused, self.ts, self.F, self.X.getLocalSize())
         else:

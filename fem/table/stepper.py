@@ -64,21 +64,18 @@ class TableStepper(stepping.Stepper):
         x[: self.nh], x[self.nh: self.nh + self.nR], x[self.nh + self.nR:] = h0[: self.nh], R0[: self.nR], 0.0
         self.F = self.X.duplicate()
         self.ts.setType("ssp")
-        if surf.fv is not None:
-            stepping.ssp_defaults("rks2", 10)
-        else:
-            stepping.ssp_defaults()
         self.triangles = self.comm.allreduce(surf.ncells)
         self.stage_evaluations = 0
         self._cached = None
         self.ts.setRHSFunction(self._rhs, self.F)
         self.control = TableControl(self)
-        self.start(self.control, stepping.FiniteGuard(
-            {"h": slice(0, self.nh), "R": slice(self.nh, self.nh + self.nR)}, self.comm))
+        with stepping.ssp_method(*(("rks2", 10) if surf.fv is not None else ("rks3", 4))):
+            self.start(self.control, stepping.FiniteGuard(
+                {"h": slice(0, self.nh), "R": slice(self.nh, self.nh + self.nR)}, self.comm))
+            self.ssp = stepping.ssp_coefficient()
         if self.ts.getType() != "ssp":
             raise SolverError(f"PETSc option -ts_type {self.ts.getType()} is not available for a 2-D scene: "
                               "its stepper is explicit SSP Runge–Kutta (-ts_ssp_type, -ts_ssp_nstages)")
-        self.ssp = stepping.ssp_coefficient()
         if self.ssp <= 0:
             raise SolverError("the SSP method chosen by the PETSc options has no known SSP coefficient")
         self.min_R = self.comm.allreduce(float(np.min(R0[: self.nR], initial=0.0)), op=MPI.MIN)

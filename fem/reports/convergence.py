@@ -428,7 +428,7 @@ TABLE_LADDERS = {"strip": {"dg-p0-ssp": (40, 57, 80, 113), "dg-p1-ssp": (40, 57,
                     "dg-p1-ssp": (13, 19, 27, 38, 54),
                     "cartesian-muscl": (20, 40, 80, 160)}}
 TABLE_COLUMNS = ("scheme", "kind", "cells", "cell_size", "dofs", "steps", "wall_s", "setup_s", "rel_l1_R", "rel_l1_h",
-           "rel_l1_R_full", "steps_full", "wall_full_s", "mass_balance")
+                 "rel_l1_R_full", "imprint_median", "imprint_worst", "steps_full", "wall_full_s", "mass_balance")
 
 
 # -- the exact cases ----------------------------------------------------------------------------
@@ -500,9 +500,19 @@ def rel_l1(w, value, exact) -> float:
 
 
 def _table_errors(ref: TableReference, P_R, w_R, R_frames, P_h, w_h, h_frames) -> dict:
+    """The errors at t₁ and over the output times; on the cone, the mesh's imprint (fem.table.imprint):
+    the largest median and the largest worst ring over the output times."""
     eR = [rel_l1(w_R, R, ref.R(P_R, k)) for k, R in enumerate(R_frames)]
     eh = rel_l1(w_h, h_frames[ref.i1], ref.h(P_h, ref.i1))
-    return {"rel_l1_R": eR[ref.i1], "rel_l1_R_full": max(eR), "rel_l1_h": eh}
+    out = {"rel_l1_R": eR[ref.i1], "rel_l1_R_full": max(eR), "rel_l1_h": eh,
+           "imprint_median": float("nan"), "imprint_worst": float("nan")}
+    if ref.kind == "cone":
+        from fem.table.imprint import imprint
+
+        found = [imprint(P_R, w_R, R, ref.R(P_R, k), ref.L) for k, R in enumerate(R_frames)]
+        out["imprint_median"] = max(f.median for f in found)
+        out["imprint_worst"] = max(f.worst for f in found)
+    return out
 
 
 # -- the runs -----------------------------------------------------------------------------------
@@ -573,7 +583,8 @@ def run_table_ladders(ref: TableReference, names: list[str], ladders: dict, repe
                        "cell_size": best["cell_size"], "dofs": best["dofs"], "steps": best["steps_at"][ref.i1],
                        "wall_s": best["wall_at"][ref.i1], "setup_s": best["setup_s"],
                        "rel_l1_R": best["rel_l1_R"], "rel_l1_h": best["rel_l1_h"],
-                       "rel_l1_R_full": best["rel_l1_R_full"], "steps_full": best["steps_at"][-1],
+                       "rel_l1_R_full": best["rel_l1_R_full"], "imprint_median": best["imprint_median"],
+                       "imprint_worst": best["imprint_worst"], "steps_full": best["steps_at"][-1],
                        "wall_full_s": best["wall_at"][-1], "mass_balance": best["mass_balance"]}
                 rows.append(row)
                 log.info("[%d/%d] %-15s %4d cells (%.3g d): rel L1 R(t1) %.3e, full %.3e, %.3f s to t1 (%d steps)",

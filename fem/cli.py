@@ -245,7 +245,10 @@ def _table_lines(s: dict, t: dict) -> list[str]:
              f"{t['vertices']} vertices, {s['steps']} steps to t = {s['t_reached']:.6g}, {s['ranks']} rank(s)",
              f"{'mass balance (rel.)':<24}{s['mass_balance']:>14.3e}",
              f"{'min R':<24}{t['min_R']:>14.3e}",
-             f"{'poured':<24}{t['poured']:>14.6g}"]
+             f"{'poured':<24}{t['poured']:>14.6g}",
+             f"{'stage evaluations':<24}{t['stage_evaluations']:>14.4g}  (triangle-stages)"]
+    if t.get("drained_set"):
+        lines.append(f"{'moved off drained set':<24}{t['drained_mass_moved']:>14.6g}")
     for side, v in t["outflow"].items():
         lines.append(f"{'outflow ' + side:<24}{v:>14.6g}")
     return lines

@@ -54,12 +54,17 @@ def save(path: Path, sc, stepper, table, result, t: float, done: int, mass0: flo
     surf = stepper.surf
     h, R, _ = stepper.state
     state = {"h": table.vertices(h), "R": table.cell_rows(R[surf.cells_R])}
+    moved = stepper.comm.allreduce(stepper.drained_moved)
+    if stepper.drained is not None:              # the drained set's history (fem.table.drained)
+        state["drain_time"] = table.vertices(stepper.drained.T)
+        state["drained"] = table.vertices(stepper.drained.drained.astype(float))
     frames = {"h": [table.vertices(f) for f in result.frames["h"][:done]],
               "R": [table.cell_rows(f[surf.cells_R]) for f in result.frames["R"][:done]]}
     outflow = stepper.outflow()
     key = scene_key(sc, stepper.comm.bcast(mesh_hash(table), root=0))
     attrs = dict(kind=KIND, t=float(t), step=stepper.steps, mass0=float(mass0), min_R=float(stepper.min_R),
-                 frames=int(done), scene=key, stage_evaluations=int(stepper.stage_evaluations))
+                 frames=int(done), scene=key, stage_evaluations=int(stepper.stage_evaluations),
+                 drained_moved=float(moved))
 
     def fill(h5):
         h5.attrs.update(attrs)
@@ -106,11 +111,13 @@ class TableCheckpoint:
             with h5py.File(path, "r") as h5:
                 verify(h5, path, kind=KIND)
                 attrs = {k: h5.attrs[k] for k in ("t", "step", "mass0", "min_R", "frames", "scene",
-                                                      "stage_evaluations")}
+                                                      "stage_evaluations", "drained_moved")}
                 times = np.asarray(h5["frames/times"], dtype=float)
                 attrs["frame_times"] = list(times)
                 return {"attrs": attrs,
                         "h": np.asarray(h5["state/h"]), "R": np.asarray(h5["state/R"]),
+                        "drained": {k: np.asarray(h5[f"state/{k}"]) for k in ("drain_time", "drained")
+                                    if f"state/{k}" in h5},
                         "outflow": np.asarray(h5["state/outflow"]),
                         "record_t": np.asarray(h5["record/t"]), "record_q": np.asarray(h5["record/q"]),
                         "frames_h": [np.asarray(h5[f"frames/h/{k}"]) for k in range(len(times))],
@@ -139,6 +146,14 @@ class TableCheckpoint:
         stepper.resume(h, R, d["outflow"] if d else None, self.t, int(self.attrs["step"]),
                        float(self.attrs["min_R"]))
         stepper.stage_evaluations = int(self.attrs["stage_evaluations"])
+        if stepper.drained is not None:
+            if self.comm.bcast(bool(d) and len(d["drained"]) != 2, root=0):
+                raise SceneError(f"checkpoint {str(self.path)!r} holds no drained set; restart with the scene "
+                                 "that wrote it")
+            T = table.scatter_vertices(d["drained"]["drain_time"] if d else None)
+            flags = table.scatter_vertices(d["drained"]["drained"] if d else None)
+            stepper.drained.restore(T, flags)
+            stepper.drained_moved = float(self.attrs["drained_moved"]) if self.comm.rank == 0 else 0.0
         result.frames["h"] = [table.scatter_vertices(d["frames_h"][k] if d else None)
                               for k in range(len(self.frame_times))]
         result.frames["R"] = []

@@ -149,8 +149,13 @@ class TableRun(RunProblem):
         def outflow_row(st):
             result.outflow_t.append(st.t)
             result.outflow_q.append(np.array(st.state[2]))
+        from fem.table import drained as drained_mod
+
+        poured = not (isinstance(sc.heap.source, (int, float)) and sc.heap.source == 0)
+        self.drained = drained_mod.DrainedSet(surf) \
+            if sc.scheme.dead_zone and drained_mod.applies(surf, poured) else None
         self.stepper = stepper = TableStepper(surf, h0, R0, sc.scheme.step_fraction, progress=bar, stop_flag=flag,
-                                              records=[outflow_row])
+                                              records=[outflow_row], drained=self.drained)
         self.mass0 = surf.mass(h0, R0)
         self.table = table = CanonicalTable(surf) if (folder is not None or ckpt is not None) else None
         if folder is not None and sc.output.fields:
@@ -204,6 +209,8 @@ class TableRun(RunProblem):
              "mass_initial": self.mass0, "mass_final": mass, "poured": poured_total,
              "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
              "stage_evaluations": stepper.stage_evaluations,
+             "drained_set": self.drained is not None,
+             "drained_mass_moved": comm.allreduce(stepper.drained_moved),
              "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
              "mesh_quality": self.quality, "events": self.events, "times": self.times[:done]})
 

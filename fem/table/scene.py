@@ -25,6 +25,8 @@ A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
                              # "dolfinx" (DOLFINx's assembler, the reference; equal to 1e-14)
     layer = "dg"             # R as the DG forms of `degree`, or "fv": one mean per triangle, a limited linear
                              # reconstruction and midpoint fluxes (fem.table.finite_volume)
+    dead_zone = true         # "fv" with the interpolated exchange and no source: R ≡ 0 on the drained set,
+                             # where no characteristic from the layer reaches (fem.table.drained)
     [output]
     times = ["t2", "t_end"]  # numbers or expressions of t1, t_exit, t2, t_end: the events of the
                              # 1-D open cell of length δ_max (the largest distance to an open edge)
@@ -68,6 +70,8 @@ class TableSchemeSpec:
     assembler: str = "fused"         # the R form: FFCx's kernels in one numba loop, or "dolfinx" (the reference)
     layer: str = "dg"                # R as DG-P0/P1 forms ("dg"), or a finite volume with a limited linear
                                      # reconstruction and midpoint fluxes ("fv", fem.table.finite_volume)
+    dead_zone: bool = True           # the finite volume under an exchange that vanishes with R, without a
+                                     # source: R ≡ 0 imposed on the drained set (fem.table.drained)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,8 @@ class TableControl:
         nh, nR = st.nh, st.nR
         R = step.state[nh:nh + nR]
         st.surf.limit(R)
+        if st.drained is not None:              # a device too: the drained set's layer moves downhill
+            st.drained_moved += st.drained.apply(step.t, step.state[:nh], R, step.state[nh + nR:])
         # a flag, not the minimum: a NaN on one rank would drop out of a MIN reduction
         finite = bool(np.isfinite(float(step.state[:nh].sum())) and np.isfinite(float(R.sum())))
         return finite, (-float(R.min(initial=0.0)), max(float(np.max(R, initial=0.0)), 0.0))
@@ -51,11 +53,12 @@ class TableStepper(stepping.Stepper):
     fem.table.finite_volume); that evaluation is kept, and the next step's first stage, at the same
     state, reuses it.  `stage_evaluations` counts the triangle-stage evaluations (over every rank)."""
 
-    def __init__(self, surf, h0, R0, step_fraction: float, progress=None, stop_flag=None, records=()):
+    def __init__(self, surf, h0, R0, step_fraction: float, progress=None, stop_flag=None, records=(), drained=None):
         from petsc4py import PETSc
 
         super().__init__(surf.comm, progress, stop_flag)
         self.surf, self.step_fraction, self.records = surf, step_fraction, list(records)
+        self.drained, self.drained_moved = drained, 0.0
         self.nh, self.nR = surf.nh, surf.nR
         self.nq = len(surf.sides.open_tags) if self.comm.rank == 0 else 0
         n = self.nh + self.nR + self.nq

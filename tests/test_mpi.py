@@ -64,7 +64,8 @@ h0 = "theta_max * delta"
 times = ["t1", "t2"]
 """
 SURFACE_SCENES = {
-    "cone, DG-P0, vertex direction": CONE.format(cell=2.0, scheme=""),
+    "cone, the finite volume (the default), vertex direction": CONE.format(cell=2.0, scheme=""),
+    "cone, DG-P0": CONE.format(cell=2.0, scheme='[scheme]\nlayer = "dg"\n'),
     "cone, DG-P1 with its limiter": CONE.format(cell=2.5, scheme="[scheme]\ndegree = 1\n"),
     "poured, interpolated, a wall, cell direction": """
 [model]
@@ -121,6 +122,7 @@ def test_a_2d_table_on_two_ranks_equals_one(case, tmp_path):
                 u, v = a[k][name][()], b[k][name][()]
                 scale = max(float(np.max(np.abs(u))), 1e-300)
                 assert np.max(np.abs(u - v)) <= 1e-12 * scale, (k, name, np.max(np.abs(u - v)) / scale)
+    total = sum(abs(q) for q in s1["table"]["outflow"].values())     # a side may let out round-off only
     for side, q in s1["table"]["outflow"].items():
-        assert abs(q - s2["table"]["outflow"][side]) <= 1e-12 * max(abs(q), 1e-300)
+        assert abs(q - s2["table"]["outflow"][side]) <= 1e-12 * max(total, 1e-300)
     assert abs(s2["mass_balance"]) <= 1e-10 and s2["table"]["min_R"] >= 0.0

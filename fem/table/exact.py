@@ -24,13 +24,18 @@ from fem.core.errors import SceneError
 MODEL = {"exchange": "saturated", "velocity": "linear", "v_uh": 3.0, "eta": 0.1, "theta_n": 0.5}
 
 
+def _scheme(layer=None, **keys) -> dict:
+    return {**keys, **({"layer": layer} if layer is not None else {})}
+
+
 def strip_scene(angle: float = 0.0, cell: float = 1.25, degree: int = 0, width: float = 10.0,
-                length: float = 100.0, times=("t1", "t2"), layer: str = "dg") -> table_scene.TableScene:
+                length: float = 100.0, times=("t1", "t2"), layer: str | None = None) -> table_scene.TableScene:
+    """The strip at `angle`; `layer` None: the scene's default (the finite volume; DG-P1 for degree 1)."""
     return table_scene.from_dict({
         "model": dict(MODEL),
         "table": {"shape": "rectangle", "size": [width, length], "cell_size": cell, "angle": angle,
                   "walls": ["left", "right", "top"]},
-        "heap": {"h0": "theta_max * delta"}, "scheme": {"degree": degree, "layer": layer},
+        "heap": {"h0": "theta_max * delta"}, "scheme": _scheme(degree=degree, layer=layer),
         "output": {"times": list(times)},
     }, name=f"strip{angle:g}")
 
@@ -67,10 +72,10 @@ def strip_errors(sc: table_scene.TableScene):
 
 def cone_scene(cell: float = 2.0, degree: int = 0, radius: float = 40.0,
                times=("0.5*t1", "t1", "t2", "t2 + 0.25*(t_end - t2)"), direction: str = "vertex",
-               layer: str = "dg") -> table_scene.TableScene:
+               layer: str | None = None) -> table_scene.TableScene:
     return table_scene.from_dict({
         "model": dict(MODEL), "table": {"shape": "disc", "size": [radius], "cell_size": cell},
-        "heap": {"h0": "theta_max * delta"}, "scheme": {"degree": degree, "direction": direction, "layer": layer},
+        "heap": {"h0": "theta_max * delta"}, "scheme": _scheme(degree=degree, direction=direction, layer=layer),
         "output": {"times": list(times)},
     }, name="cone")
 

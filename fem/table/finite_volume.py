@@ -6,10 +6,14 @@ triangle and sends Q(R) s through each facet at its midpoint:
 1. **The gradient.**  ∇R_T minimises Σ_N (R̄_N − R̄_T − ∇R_T·(x_N − x_T))² over the face neighbours N
    (centroids x): exact for a linear layer, so the reconstruction is second order.  A triangle with
    fewer than two neighbours (a corner of the table) keeps ∇R_T = 0.
-2. **The limiter** (Barth–Jespersen at the points where the layer is read): ∇R_T is scaled by the
-   largest φ ≤ 1 that keeps R_T(m_e) = R̄_T + φ∇R_T·(m_e − x_T) within the smallest and largest mean
-   of T and its neighbours, at every facet midpoint m_e that carries a flux.  Non-negative means then
-   give non-negative midpoint values.
+2. **The limiter** (Venkatakrishnan's, at the points where the layer is read): ∇R_T is scaled by
+   φ = min(1, min_e φ_V(y_e)), y_e the ratio that would put R_T(m_e) = R̄_T + ∇R_T·(m_e − x_T) on the
+   smallest or largest mean of T and its neighbours, at each of its three facet midpoints m_e (a
+   wall's too: R̄_T is the mean of the three, which the step bound below needs), and
+   φ_V(y) = (y² + 2y)/(y² + y + 2) ≤ y.  So every midpoint value stays within those means
+   (non-negative means give non-negative midpoint values), and φ is smooth in the data, where
+   Barth–Jespersen's min(1, y) switches: with it a steady heap chatters at 5e-5, with φ_V it settles
+   to 1e-8 (tests/table/test_exact_cases.py, the well-balanced equilibria).
 3. **The flux** through a facet along n (from "+" to "−"), upwind with a direction that may jump:
 
        F = Q(R⁺(m)) max(s⁺(m)·n, 0) + Q(R⁻(m)) min(s⁻(m)·n, 0),
@@ -56,6 +60,14 @@ def OPEN(side: int) -> int:
     return -2 - side
 
 
+@numba.njit(cache=True, inline="always")
+def _venkatakrishnan(y):
+    """Venkatakrishnan's smooth limiter of the ratio y = (bound − mean)/(the unlimited change) ≥ 0:
+    (y² + 2y)/(y² + y + 2), ≤ min(1, y) (so the bound holds), and smooth in y, where Barth–Jespersen's
+    min(1, y) switches (a steady state then chatters at 1e-5)."""
+    return (y * y + 2.0 * y) / (y * y + y + 2.0)
+
+
 @numba.njit(cache=True)
 def limited_gradients(R, rdof, xc, nbr, fmid, owned, grad):
     """grad[c] ← the limited least-squares gradient of the layer means in every owned triangle c
@@ -85,14 +97,12 @@ def limited_gradients(R, rdof, xc, nbr, fmid, owned, grad):
             gx = (a22 * b1 - a12 * b2) / det
             gy = (a11 * b2 - a12 * b1) / det
             phi = 1.0
-            for k in range(3):
-                if nbr[c, k] == WALL:
-                    continue
+            for k in range(3):               # every midpoint, the walls' too: R̄_T is their mean
                 dv = gx * (fmid[c, k, 0] - xc[c, 0]) + gy * (fmid[c, k, 1] - xc[c, 1])
                 if dv > 0.0:
-                    phi = min(phi, (hi - rc) / dv)
+                    phi = min(phi, _venkatakrishnan((hi - rc) / dv))
                 elif dv < 0.0:
-                    phi = min(phi, (lo - rc) / dv)
+                    phi = min(phi, _venkatakrishnan((lo - rc) / dv))
             gx *= phi
             gy *= phi
         grad[c, 0] = gx
@@ -140,12 +150,13 @@ def layer_rates(R, rdof, xc, grad, vertex_g, cell_g, vertex_direction, eps2, pos
         rm = _midpoint_value(R, rdof, xc, grad, cm, mx, my, positive)
         out_p, in_m = max(snp, 0.0), min(snm, 0.0)
         F = (_law_flux(c_, d_, a_, rp) * out_p + _law_flux(c_, d_, a_, rm) * in_m) * flength[f]
+        speed = _law_speed(c_, d_, a_, max(max(rp, rm), 0.0))     # either side's layer may cross
         if cp < owned:
             dR[rdof[cp]] -= F * inv_area[cp]
-            rate[cp] = max(rate[cp], 3.0 * flength[f] * _law_speed(c_, d_, a_, max(rp, 0.0)) * out_p * inv_area[cp])
+            rate[cp] = max(rate[cp], 3.0 * flength[f] * speed * out_p * inv_area[cp])
         if cm < owned:
             dR[rdof[cm]] += F * inv_area[cm]
-            rate[cm] = max(rate[cm], -3.0 * flength[f] * _law_speed(c_, d_, a_, max(rm, 0.0)) * in_m * inv_area[cm])
+            rate[cm] = max(rate[cm], -3.0 * flength[f] * speed * in_m * inv_area[cm])
     for e in range(ecell.shape[0]):
         c = ecell[e]
         nx, ny = enormal[e, 0], enormal[e, 1]

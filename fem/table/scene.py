@@ -16,15 +16,16 @@ A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
     R0 = 0.0                 # a number or an expression of the same names
     source = 0.0             # f(x, y, t): grains poured per unit area and time
     [scheme]
-    degree = 0               # R in DG-P0 (monotone), or DG-P1 (vertex-based limiter)
+    layer = "fv"             # R as one mean per triangle, a limited linear reconstruction and midpoint fluxes
+                             # (fem.table.finite_volume), or "dg": the DG forms of `degree`
+    degree = 0               # a "dg" layer: DG-P0 (monotone), or DG-P1 (vertex-based limiter; degree = 1
+                             # alone means layer = "dg")
     direction = "vertex"     # s from the vertex-averaged ∇h (continuous P1), or "cell" (each triangle's ∇h)
     hamiltonian = "corrected"  # |∇h| at the vertices: Hopf–Lax on curvature-corrected values, or "hopf-lax"
     step_fraction = 0.9      # Δt = step_fraction × (the SSP coefficient) × the forward-Euler bound
     epsilon = 1e-3           # the direction's regularisation, ε/θ_n
     assembler = "fused"      # the R form: FFCx's kernels in one numba loop (fem.table.compiled_stage), or
                              # "dolfinx" (DOLFINx's assembler, the reference; equal to 1e-14)
-    layer = "dg"             # R as the DG forms of `degree`, or "fv": one mean per triangle, a limited linear
-                             # reconstruction and midpoint fluxes (fem.table.finite_volume)
     dead_zone = true         # "fv" with the interpolated exchange and no source: R ≡ 0 on the drained set,
                              # where no characteristic from the layer reaches (fem.table.drained)
     [output]
@@ -68,8 +69,9 @@ class TableSchemeSpec:
     step_fraction: float = 0.9       # Δt as a fraction of the stable step (the SSP coefficient × forward Euler's)
     epsilon: float = 1e-3            # the direction's regularisation, ε/θ_n
     assembler: str = "fused"         # the R form: FFCx's kernels in one numba loop, or "dolfinx" (the reference)
-    layer: str = "dg"                # R as DG-P0/P1 forms ("dg"), or a finite volume with a limited linear
-                                     # reconstruction and midpoint fluxes ("fv", fem.table.finite_volume)
+    layer: str = "fv"                # R as a finite volume with a limited linear reconstruction and midpoint
+                                     # fluxes ("fv", fem.table.finite_volume), or the DG-P0/P1 forms ("dg");
+                                     # degree = 1 alone means "dg"
     dead_zone: bool = True           # the finite volume under an exchange that vanishes with R, without a
                                      # source: R ≡ 0 imposed on the drained set (fem.table.drained)
 
@@ -132,6 +134,8 @@ def from_dict(data: dict, name: str = "scene", base_dir: str = ".") -> TableScen
         if sec == "scheme" and "cfl" in raw:
             raise SceneError("scheme.cfl is the 1-D Courant number; a 2-D scene sets scheme.step_fraction "
                              "(Δt as a fraction of the stable step, default 0.9)")
+        if sec == "scheme" and "layer" not in raw and raw.get("degree") == 1:
+            raw = {**raw, "layer": "dg"}           # DG-P1 is a DG layer: degree = 1 alone names it
         parts[sec] = scene_file.section(cls, sec, raw, _typed)
     table = parts["table"]
     if table.file is not None:

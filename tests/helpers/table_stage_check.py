@@ -34,7 +34,8 @@ def cases():
     for table, (path, overrides) in TABLES.items():
         for degree in (0, 1):
             for direction in ("vertex", "cell"):
-                yield table, path, overrides + [f"scheme.degree={degree}", f"scheme.direction='{direction}'"]
+                yield table, path, overrides + ["scheme.layer='dg'", f"scheme.degree={degree}",
+                                                f"scheme.direction='{direction}'"]
 
 
 def surfaces(path, overrides, comm):
@@ -44,7 +45,8 @@ def surfaces(path, overrides, comm):
     out = []
     for assembler in ("fused", "dolfinx"):
         out.append(TableScheme(mesh, tags, sides, sc.table_model(), degree=sc.scheme.degree,
-                           direction=sc.scheme.direction, hamiltonian=sc.scheme.hamiltonian, assembler=assembler))
+                           direction=sc.scheme.direction, hamiltonian=sc.scheme.hamiltonian, assembler=assembler,
+                           layer=sc.scheme.layer))
     return out, delta_of
 
 

@@ -19,8 +19,8 @@ from fem.core.errors import SceneError
 def test_the_report_measures_the_strip_as_fem_exact2d_does(strip_ref):
     """The same run, measured by the report and by fem.table.exact (the docs' strip table): the same
     rel. L1 of R at t₁ and t₂, to round-off."""
-    row = convergence2d._table_fe_run(strip_ref, convergence2d.TABLE_METHODS["dg-p0-ssp"], 40, strip_ref.times, MPI.COMM_WORLD)
-    _, errs = exact2d.strip_errors(exact2d.strip_scene(angle=30.0, cell=2.5))
+    row = convergence2d._table_fe_run(strip_ref, convergence2d.TABLE_METHODS["fv-muscl"], 40, strip_ref.times, MPI.COMM_WORLD)
+    _, errs = exact2d.strip_errors(exact2d.strip_scene(angle=30.0, cell=2.5))          # the default: fv
     assert strip_ref.times == pytest.approx([strip_ref.events["t1"], strip_ref.events["t2"]], rel=1e-14)
     assert row["rel_l1_R"] == pytest.approx(errs[0, 0], rel=1e-12)
     assert row["rel_l1_R_full"] == pytest.approx(errs[:, 0].max(), rel=1e-12)

@@ -1,5 +1,7 @@
-"""2-D heaps (fem.table.run, fem.table.scheme) against exact cases: the open cell on a strip at any angle,
-the cone against its radial reduction; balance and positivity in every run.
+"""2-D heaps (fem.table.run, fem.table.scheme) against exact cases: the open cell on a strip at any angle and
+the cone against its radial reduction with the DG-P0 layer (the finite volume, the default, has its own
+in tests/table/test_finite_volume.py), the open-table equilibria with the default layer; balance and
+positivity in every run.
 
 Small tables, so that the whole file runs in about a minute; docs/2d.md gives the larger runs.
 """
@@ -11,7 +13,7 @@ import pytest
 from fem.table import exact as exact2d, radial
 
 def _strip(angle: float, cell: float = 1.25, degree: int = 0):
-    return exact2d.strip_scene(angle, cell, degree)
+    return exact2d.strip_scene(angle, cell, degree, layer="dg")
 
 
 def _check_balance_and_sign(result):
@@ -58,7 +60,7 @@ def test_strip_rate():
 
 
 def cone_errors(cell: float, degree: int = 0):
-    return exact2d.cone_errors(exact2d.cone_scene(cell, degree))
+    return exact2d.cone_errors(exact2d.cone_scene(cell, degree, layer="dg"))
 
 
 def test_radial_reference_converged():
@@ -89,7 +91,7 @@ def test_cone_converges_to_the_radial_reduction():
     sizes = [3.0, 2.0, 1.5]
     errs, ehs, excess = [], [], []
     for cell in sizes:
-        r, ref, e, eh = exact2d.cone_errors(exact2d.cone_scene(cell))
+        r, ref, e, eh = exact2d.cone_errors(exact2d.cone_scene(cell, layer="dg"))
         _check_balance_and_sign(r)
         assert eh <= 0.02, eh
         errs.append(e)
@@ -114,7 +116,7 @@ def test_cone_converges_to_the_radial_reduction():
 
 @pytest.fixture(scope="module")
 def poured():
-    return heap_run(exact2d.poured_scene())
+    return heap_run(exact2d.poured_scene(cell=1.0))
 
 
 @pytest.fixture(scope="module")
@@ -124,11 +126,12 @@ def rain():
 
 @pytest.mark.slow
 def test_poured_disc_reaches_the_open_table_equilibrium(poured):
-    """Grains poured at the centre of an empty open disc (interpolated exchange, 20 d, cell 2 d):
+    """Grains poured at the centre of an empty open disc (interpolated exchange, 20 d, cell 1 d):
     the heap grows to h = θ_n (L − r) (within 2% outside the source and its first two cells) and
     the outflow over the rim equals the input to 1e-3; balance and sign throughout.  Q(R) = F/(2πr)
-    holds to 6.1% on this small table (7% asserted; the 5% target is measured on
-    runs/pour_disc.toml, docs/2d.md)."""
+    holds to 6.0% on this small table (7% asserted; on 2 d cells 8.5%, where DG-P0 gives 6.1%:
+    the triangle means scatter by 10% about an unbiased mean, the imprint of the heap's direction;
+    docs/2d.md)."""
     r = poured
     _check_balance_and_sign(r)
     eq = exact2d.poured_equilibrium(r, source_radius=4.0)
@@ -145,9 +148,8 @@ def test_square_under_rain_keeps_its_diagonal_ridges(rain):
     cell 2 d): the heap becomes the pyramid h = θ_n δ (measured 3.8e-4 rel. L1; exact on the faces),
     and at the vertices within half a cell of the diagonals the error stays below a fifth of a
     cell's rise θ_n Δ (measured 0.07 against 0.2): the ridges neither smear nor move.  The outflow
-    equals the input to 1e-3 (measured 1.3e-7).  Q(R)
-    = f₀ (max − min of |x|, |y|) away from the ridges holds to 6.2% here (7% asserted; the 5%
-    target is measured at cell 1 d by demos/table_figures.py, docs/2d.md)."""
+    equals the input to 1e-3.  Q(R) = f₀ (max − min of |x|, |y|) away from the ridges holds to 3.2%
+    here (5% asserted; DG-P0 gives 6.2%)."""
     r = rain
     _check_balance_and_sign(r)
     eq = exact2d.rain_equilibrium(r)
@@ -155,18 +157,19 @@ def test_square_under_rain_keeps_its_diagonal_ridges(rain):
     assert eq["max_h_error_on_ridges"] <= 0.2 * 0.5 * 2.0, eq
     assert eq["rel_l1_h"] <= 0.02, eq
     assert abs(eq["outflow_over_input_minus_1"]) <= 1e-3, eq
-    assert eq["rel_l1_Q"] <= 0.07, eq
+    assert eq["rel_l1_Q"] <= 0.05, eq
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["poured", "rain"])
 def test_equilibria_are_well_balanced(case, request):
     """Continued from its equilibrium for t = L/(Γd) (L = 20 d), each open table stays there: h and R
-    change by ≤ 1e-6 relative (measured 4e-9 and 7e-8 poured, 5e-9 and 3e-8 under rain).  No drift,
-    no oscillation, and no erosion grows out of the R = 0 parts."""
+    change by ≤ 1e-6 relative (measured 2e-9 and 1e-8 poured, 3e-8 and 1.6e-7 under rain).  No drift,
+    no oscillation (the finite volume's smooth limiter settles), and no erosion grows out of the
+    R = 0 parts."""
     r = request.getfixturevalue(case)
     drift = exact2d.equilibrium_drift(r, duration=20.0)
-    assert drift["steps"] > 100, drift
+    assert drift["steps"] >= 20, drift
     assert drift["drift_h"] <= 1e-6 and drift["drift_R"] <= 1e-6, drift
 
 

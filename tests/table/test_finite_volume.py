@@ -38,7 +38,7 @@ def test_each_triangle_s_step_and_the_ten_stage_method_save_steps(strips):
     """Fewer than a third of DG-P0's steps to t2 on the same mesh; every step costs one evaluation per
     stage (the bound's evaluation is reused by the next step's first stage), counted in the summary."""
     result, _ = strips[30.0]
-    dg, _ = exact2d.strip_errors(exact2d.strip_scene(30.0, 2.5))
+    dg, _ = exact2d.strip_errors(exact2d.strip_scene(30.0, 2.5, layer="dg"))
     t = result.summary["table"]
     assert result.summary["steps"] * 3 <= dg.summary["steps"], (result.summary["steps"], dg.summary["steps"])
     evaluations = t["stage_evaluations"] / t["triangles"]

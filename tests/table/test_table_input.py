@@ -141,10 +141,24 @@ def test_the_ssp_method_of_the_petsc_options_sets_the_step(tmp_path):
 
     steps = []
     for extra in ((), ("-ts_ssp_type", "rks2", "-ts_ssp_nstages", "2")):
-        p, out = _fem(tmp_path, GOOD.replace("times = [1.0]", "times = [8.0]"), "--overwrite", *extra)
+        p, out = _fem(tmp_path, GOOD.replace("times = [1.0]", "times = [8.0]"), "--overwrite",
+                      "--set", "scheme.layer='dg'", *extra)
         assert p.returncode == 0, p.stderr
         steps.append(json.loads((out / "summary.json").read_text())["steps"])
     assert steps[0] >= 10 and abs(steps[1] - 2 * steps[0]) <= 2, steps
+
+
+def test_the_finite_volume_s_ten_stage_default_sets_its_step(tmp_path):
+    """The finite volume's default is rks2 with 10 stages (coefficient 9): rks2 with 4 stages (coefficient 3)
+    takes about three times its steps (each triangle's bound follows the state, so not exactly)."""
+    import json
+
+    steps = []
+    for extra in ((), ("-ts_ssp_nstages", "4")):
+        p, out = _fem(tmp_path, GOOD.replace("times = [1.0]", "times = [8.0]"), "--overwrite", *extra)
+        assert p.returncode == 0, p.stderr
+        steps.append(json.loads((out / "summary.json").read_text())["steps"])
+    assert steps[0] >= 5 and 2.6 * steps[0] <= steps[1] <= 3.4 * steps[0], steps
 
 
 @pytest.mark.parametrize("key, value, fragment", [

@@ -1,6 +1,7 @@
 """FE / Cartesian FV at equal error in 2-D, over several runs of the work-precision report: the spread.
 
     .venv/bin/python benchmarks/table_ratio_spread.py --out results/table_ratio_spread [--runs 3]
+        [--schemes fv-muscl,dg-p0-ssp,cartesian-muscl]
 
 Runs `fem convergence` on runs/strip30.toml and runs/cone40.toml `--runs` times, one after the
 other, each in its own process, and collects every run's ratios.csv: at rel. L1 of R = 1e-2 and
@@ -24,9 +25,9 @@ from fem.core.output import pyplot, write_table  # noqa: E402
 SCENES = ("strip30", "cone40")
 
 
-def one_run(scene: str, out: Path) -> list[dict]:
+def one_run(scene: str, out: Path, schemes: str | None = None) -> list[dict]:
     cmd = [sys.executable, "-m", "fem", "convergence", str(ROOT / "runs" / f"{scene}.toml"), "--out", str(out),
-           "--overwrite", "--quiet"]
+           "--overwrite", "--quiet", *(["--schemes", schemes] if schemes else [])]
     print(" ".join(cmd), flush=True)
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
     with open(out / "ratios.csv") as fh:
@@ -77,11 +78,12 @@ def plot(rows: list[dict], path: Path) -> None:
 def main(argv=None) -> int:
     ap = parser(__doc__, "table_ratio_spread")
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--schemes", help="the methods of each report (fem convergence --schemes; default: all)")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for scene in SCENES:
-        runs = [one_run(scene, args.out / scene) for _ in range(args.runs)]
+        runs = [one_run(scene, args.out / scene, args.schemes) for _ in range(args.runs)]
         rows += spread(scene, runs)
     write_table(args.out, "table_ratio_spread", rows, {"runs": args.runs, "scenes": list(SCENES)})
     plot(rows, args.out / "table_ratio_spread.png")

@@ -422,9 +422,9 @@ TABLE_BASELINE = Method("cartesian-muscl", ())
 TABLE_METHODS = {m.name: m for m in TABLE_FE_METHODS + (TABLE_BASELINE,)}
 # the default ladders (cells along L): the strip's L = 100 d, the cone's radius 40 d
 TABLE_LADDERS = {"strip": {"dg-p0-ssp": (40, 57, 80, 113), "dg-p1-ssp": (40, 57, 80, 113),
-                     "fv-muscl": (40, 57, 80, 113, 160, 226),
+                     "fv-muscl": (21, 28, 40, 57, 80),
                      "cartesian-muscl": (40, 57, 80, 113, 160, 226, 320)},
-           "cone": {"fv-muscl": (13, 19, 27, 38, 54, 76), "dg-p0-ssp": (13, 19, 27, 38),
+           "cone": {"fv-muscl": (13, 19, 27, 38, 54, 76, 108), "dg-p0-ssp": (13, 19, 27, 38),
                     "dg-p1-ssp": (13, 19, 27, 38, 54),
                     "cartesian-muscl": (20, 40, 80, 160)}}
 TABLE_COLUMNS = ("scheme", "kind", "cells", "cell_size", "dofs", "steps", "wall_s", "setup_s", "rel_l1_R", "rel_l1_h",

@@ -61,11 +61,15 @@ def OPEN(side: int) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def _venkatakrishnan(y):
-    """Venkatakrishnan's smooth limiter of the ratio y = (bound − mean)/(the unlimited change) ≥ 0:
-    (y² + 2y)/(y² + y + 2), ≤ min(1, y) (so the bound holds), and smooth in y, where Barth–Jespersen's
-    min(1, y) switches (a steady state then chatters at 1e-5)."""
-    return (y * y + 2.0 * y) / (y * y + y + 2.0)
+def _venkatakrishnan(room, change):
+    """Venkatakrishnan's smooth limiter φ_V(y) = (y² + 2y)/(y² + y + 2) of y = room/change ≥ 0 (the room to
+    the bound over the unlimited change): ≤ min(1, y) for y ≤ 2, so the bound holds, and smooth in y,
+    where Barth–Jespersen's min(1, y) switches (a steady state then chatters at 1e-5).  φ_V ≥ 1 for
+    y ≥ 2, where no limiting is needed; else one division: (r² + 2rc)/(r² + rc + 2c²)."""
+    if abs(room) >= 2.0 * abs(change):
+        return 1.0
+    rc = room * change
+    return (room * room + 2.0 * rc) / (room * room + rc + 2.0 * change * change)
 
 
 @numba.njit(cache=True)
@@ -99,10 +103,8 @@ def limited_gradients(R, rdof, xc, nbr, fmid, owned, grad):
             phi = 1.0
             for k in range(3):               # every midpoint, the walls' too: R̄_T is their mean
                 dv = gx * (fmid[c, k, 0] - xc[c, 0]) + gy * (fmid[c, k, 1] - xc[c, 1])
-                if dv > 0.0:
-                    phi = min(phi, _venkatakrishnan((hi - rc) / dv))
-                elif dv < 0.0:
-                    phi = min(phi, _venkatakrishnan((lo - rc) / dv))
+                if dv != 0.0:
+                    phi = min(phi, _venkatakrishnan(hi - rc if dv > 0.0 else lo - rc, dv))
             gx *= phi
             gy *= phi
         grad[c, 0] = gx

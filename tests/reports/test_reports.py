@@ -108,3 +108,16 @@ def test_table_stage_cost_times_three_stages_of_one_operator():
         assert max(check.values()) <= 1e-12, (name, check)
     assert run["check"]["hand-written"]["dR"] > 0.0          # computed apart, not a copy of fem's rates
     assert run["ratio"] > 0 and all(len(t) == 1 for t in run["times"].values())
+
+
+def test_the_finite_volume_stage_and_its_one_loop_agree_bitwise():
+    """benchmarks/table_fv_stage.py: fem's default stage (TableScheme.rates, the finite volume) and the same
+    kernels in one numba function give the same dh/dt and dR/dt bit for bit before either is timed (it
+    exits otherwise); every part is timed."""
+    spec = importlib.util.spec_from_file_location("table_fv_stage", REPO / "benchmarks" / "table_fv_stage.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    run = bench.one_run(1500, rounds=1, calls=1)
+    assert set(run["times"]) == {"fem", "one loop", "heap (gradients, descent, exchange)", "layer gradients",
+                                 "layer fluxes"}
+    assert run["ratio"] > 0 and all(len(t) == 1 and t[0] > 0 for t in run["times"].values())

@@ -69,7 +69,8 @@ def _venkatakrishnan(room, change):
     if abs(room) >= 2.0 * abs(change):
         return 1.0
     rc = room * change
-    return (room * room + 2.0 * rc) / (room * room + rc + 2.0 * change * change)
+    den = room * room + rc + 2.0 * change * change
+    return (room * room + 2.0 * rc) / den if den > 0.0 else 0.0      # (room, change both below 1e-154)
 
 
 @numba.njit(cache=True)

@@ -248,9 +248,7 @@ class FiniteVolumeLayer:
             nbr[opened, k] = -2 - open_side[facet][opened]
         self.nbr, self.fmid = nbr, fmid
         # interior facets touching an owned triangle, each once: "+" the lower local cell index
-        rows = [(c, k) for k in range(3) for c in np.flatnonzero(nbr[:, k] >= 0)]
-        cs = np.array([c for c, _ in rows], np.int64)
-        ks = np.array([k for _, k in rows], np.int64)
+        cs, ks = (a.astype(np.int64) for a in np.nonzero(nbr >= 0))
         ns = nbr[cs, ks]
         keep = (cs < ns) | (ns >= owned)
         cs, ks, ns = cs[keep], ks[keep], ns[keep]

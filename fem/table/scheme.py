@@ -148,18 +148,6 @@ def sector_descent_pre(ux, uy, wx, wy, dj, dl, inv_u, inv_w, inv_orient):
     return val
 
 
-@numba.njit(cache=True)
-def steepest_descent(X, cells, h, out):
-    """out[i] ← Ĥ_i, the 1-ring Hopf–Lax steepest descent of the P1 field h (see module doc)."""
-    out[:] = 0.0
-    for c in range(cells.shape[0]):
-        for k in range(3):
-            i, j, l = cells[c, k], cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
-            val = sector_descent(X[j, 0] - X[i, 0], X[j, 1] - X[i, 1], X[l, 0] - X[i, 0], X[l, 1] - X[i, 1],
-                                 h[j] - h[i], h[l] - h[i])
-            out[i] = max(out[i], val)
-
-
 @numba.njit(cache=True, inline="always")
 def minmod3(a, b, c):
     """The smallest of three numbers of one sign, else 0."""
@@ -181,21 +169,6 @@ def curvature_correction(h, g, i, j, ux, uy):
 
 
 @numba.njit(cache=True)
-def corrected_descent(X, cells, h, g, out):
-    """out[i] ← the 1-ring Hopf–Lax descent of i on curvature-corrected neighbour values (module doc):
-    h_j − ½ d·D²h·d (`curvature_correction`), g the vertex-averaged gradients."""
-    out[:] = 0.0
-    for c in range(cells.shape[0]):
-        for k in range(3):
-            i, j, l = cells[c, k], cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
-            ux, uy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
-            wx, wy = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1]
-            dj = h[j] - h[i] - curvature_correction(h, g, i, j, ux, uy)
-            dl = h[l] - h[i] - curvature_correction(h, g, i, l, wx, wy)
-            out[i] = max(out[i], sector_descent(ux, uy, wx, wy, dj, dl))
-
-
-@numba.njit(cache=True)
 def exchange_to_cells(cells, R, Rbar, erosion, deposition, uniform_erosion, out):
     """out[c] ← the exchange source of triangle c (per unit area) from the vertex rates.
 
@@ -213,42 +186,6 @@ def exchange_to_cells(cells, R, Rbar, erosion, deposition, uniform_erosion, out)
             total += (erosion[i] if uniform_erosion else erosion[i] * share) / 3.0
             total -= deposition[i] * share / 3.0
         out[c] = total
-
-
-@numba.njit(cache=True)
-def layer_sums(cells_h, cells_R, areas, R, means, out):
-    """means[c] ← the mean layer of triangle c; out[i] ← Σ |T| max(R̄_T, 0) over the triangles T at
-    vertex i (divide by Σ |T| for the mean layer at i)."""
-    out[:] = 0.0
-    m = cells_R.shape[1]
-    for c in range(cells_h.shape[0]):
-        total = 0.0
-        for k in range(m):
-            total += R[cells_R[c, k]]
-        mean = total / m
-        means[c] = mean
-        w = areas[c] * max(mean, 0.0)
-        for k in range(3):
-            out[cells_h[c, k]] += w
-
-
-@numba.njit(cache=True)
-def vertex_exchange(H, mean, fixed, theta_n, E, saturated, v_uh, d_deposit, ero, dep, dh):
-    """The exchange at every local vertex: ero and dep ← the erosion and deposition rates
-    E (Ĥ − θ_n)± (0 on open edges), dh[:len(dh)] ← dep − ero.  E is the rate at each vertex;
-    `saturated` takes E = v_uh for erosion and v_uh min(1, R̄/d) for deposition instead (R̄ = mean)."""
-    for i in range(H.shape[0]):
-        if saturated:
-            e_ero, e_dep = v_uh, v_uh * min(1.0, mean[i] / d_deposit)
-        else:
-            e_ero = e_dep = E[i]
-        excess = H[i] - theta_n
-        ero[i] = e_ero * excess if excess > 0.0 else 0.0
-        dep[i] = -e_dep * excess if excess < 0.0 else 0.0
-        if fixed[i]:
-            ero[i] = dep[i] = 0.0
-        if i < dh.shape[0]:
-            dh[i] = dep[i] - ero[i]
 
 
 @numba.njit(cache=True)
@@ -311,30 +248,30 @@ def limit_to_bounds(cells_h, cells_R, R, means, neg_lo, hi):
 _interpolated_rate = numba.njit(cache=True, inline="always")(interpolated_rate)
 
 
+def corner_geometry(X, cells) -> tuple[np.ndarray, np.ndarray]:
+    """(1/the length of the edge opposite each corner, 1/(twice the signed area)) of every triangle: the
+    fixed geometry `vertex_descent` reads."""
+    P = X[cells]
+    inv_len = np.ascontiguousarray(1.0 / np.stack(
+        [np.linalg.norm(P[:, (k + 2) % 3] - P[:, (k + 1) % 3], axis=1) for k in range(3)], axis=1))
+    inv_orient = 1.0 / ((P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1])
+                        - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0]))
+    return inv_len, inv_orient
+
+
 @numba.njit(cache=True)
-def heap_cells(X, cells, h, g, node_of_vertex, corrected, areas, cells_R, R, H, layer, means, inv_len, inv_orient):
-    """One pass over the owned triangles: H[i] ← the (corrected) 1-ring Hopf–Lax descent of every vertex
-    as a maximum over its triangles (`corrected_descent`, `steepest_descent`); layer[i] ← Σ |T| max(R̄_T, 0)
-    (`layer_sums`), means[c] ← R̄_T.  The curvature correction of an edge is the same seen from either
-    end (its three estimates change sign and order together), so each edge's is computed once per
-    triangle.  g: the vertex-averaged gradients in the rows node_of_vertex[i]; inv_len[c, k]: 1/the length
-    of the edge opposite corner k, inv_orient[c]: 1/(twice the signed area)."""
+def vertex_descent(X, cells, h, g, node_of_vertex, corrected, inv_len, inv_orient, H):
+    """H[i] ← Ĥ_i, the 1-ring Hopf–Lax steepest descent of vertex i of the P1 field h as a maximum over its
+    triangles (module doc), on curvature-corrected neighbour values h_j − ½ d·D²h·d if `corrected`.
+    The correction of an edge is the same seen from either end (its three estimates change sign and
+    order together), so each edge's is computed once per triangle.  g: the vertex-averaged gradients in
+    the rows node_of_vertex[i]; inv_len, inv_orient: `corner_geometry`."""
     H[:] = 0.0
-    layer[:] = 0.0
-    m = cells_R.shape[1]
     corr = np.zeros(3)
     for c in range(cells.shape[0]):
-        total = 0.0
-        for k in range(m):
-            total += R[cells_R[c, k]]
-        mean = total / m
-        means[c] = mean
-        w = areas[c] * max(mean, 0.0)
-        for k in range(3):
-            layer[cells[c, k]] += w
         for k in range(3):                      # the edge opposite corner k
-            a, b = cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
             if corrected:
+                a, b = cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
                 ga, gb = node_of_vertex[a], node_of_vertex[b]
                 ux, uy = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
                 dh = h[b] - h[a]
@@ -354,10 +291,29 @@ def heap_cells(X, cells, h, g, node_of_vertex, corrected, areas, cells_R, R, H, 
 
 
 @numba.njit(cache=True)
+def heap_cells(X, cells, h, g, node_of_vertex, corrected, areas, cells_R, R, H, layer, means, inv_len, inv_orient):
+    """The triangles' pass of the heap: H ← `vertex_descent`; layer[i] ← Σ |T| max(R̄_T, 0) over the
+    triangles at vertex i (divide by Σ |T| for the mean layer at i), means[c] ← R̄_T."""
+    layer[:] = 0.0
+    m = cells_R.shape[1]
+    for c in range(cells.shape[0]):
+        total = 0.0
+        for k in range(m):
+            total += R[cells_R[c, k]]
+        mean = total / m
+        means[c] = mean
+        w = areas[c] * max(mean, 0.0)
+        for k in range(3):
+            layer[cells[c, k]] += w
+    vertex_descent(X, cells, h, g, node_of_vertex, corrected, inv_len, inv_orient, H)
+
+
+@numba.njit(cache=True)
 def heap_vertices_and_cells(H, layer, weight, fixed, theta_n, saturated, v_uh, xi_prime, d_deposit, cells, means,
                             uniform_erosion, ero, dep, dh, exch):
-    """The vertex rates (`vertex_exchange`, E from the mean layer R̄_i = layer/weight, in place) and the
-    triangles' exchange sources (`exchange_to_cells`)."""
+    """The vertex rates, E (Ĥ − θ_n)± with E from the mean layer R̄_i = layer/weight (in place; 0 on open
+    edges; saturated: E = v_uh for erosion and v_uh min(1, R̄/d) for deposition), dh[:len(dh)] ← dep − ero,
+    and the triangles' exchange sources (`exchange_to_cells`)."""
     for i in range(H.shape[0]):
         mean = layer[i] / weight[i] if weight[i] > 0 else layer[i]
         layer[i] = mean
@@ -471,11 +427,7 @@ class TableScheme:
         self._ero, self._dep = np.zeros(nv), np.zeros(nv)
         self._no_rate = np.zeros(1)
         self._no_g, self._no_node = np.zeros((1, 2)), np.zeros(1, np.int64)
-        P = self.X[self.cells_h]                   # the corners' fixed geometry (`heap_cells`)
-        self._inv_len = np.ascontiguousarray(1.0 / np.stack(
-            [np.linalg.norm(P[:, (k + 2) % 3] - P[:, (k + 1) % 3], axis=1) for k in range(3)], axis=1))
-        self._inv_orient = 1.0 / ((P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1])
-                                  - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0]))
+        self._inv_len, self._inv_orient = corner_geometry(self.X, self.cells_h)
         if degree == 1:
             self._lo = compat.function(self.Vh, "minus_lower_bound")
             self._hi = compat.function(self.Vh, "upper_bound")

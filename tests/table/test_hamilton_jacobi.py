@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fem.table.scheme import corrected_descent, steepest_descent, vertex_gradient_sums, vertex_sums
+from fem.table.scheme import corner_geometry, vertex_descent, vertex_gradient_sums, vertex_sums
 
 HAMILTONIANS = ("hopf-lax", "corrected")
 
@@ -47,9 +47,12 @@ def _areas(X, cells):
 
 
 def _descent(hamiltonian, X, cells):
-    """H(h, out): out ← Ĥ of the P1 field h at every vertex."""
+    """H(h, out): out ← Ĥ of the P1 field h at every vertex, by the runs' kernel (`vertex_descent`)."""
+    inv_len, inv_orient = corner_geometry(X, cells)
+    node = np.arange(len(X))
     if hamiltonian == "hopf-lax":
-        return lambda h, out: steepest_descent(X, cells, h, out)
+        no_g = np.zeros((len(X), 2))
+        return lambda h, out: vertex_descent(X, cells, h, no_g, node, False, inv_len, inv_orient, out)
     area = _areas(X, cells)
     weight = np.zeros(len(X))
     vertex_sums(cells, area, weight)
@@ -57,7 +60,7 @@ def _descent(hamiltonian, X, cells):
 
     def corrected(h, out):
         vertex_gradient_sums(X, cells, cells, area, h, g)        # the vertex-averaged gradient
-        corrected_descent(X, cells, h, g / weight[:, None], out)
+        vertex_descent(X, cells, h, g / weight[:, None], node, True, inv_len, inv_orient, out)
     return corrected
 
 

@@ -65,6 +65,8 @@ times = ["t1", "t2"]
 """
 SURFACE_SCENES = {
     "cone, the finite volume (the default), vertex direction": CONE.format(cell=2.0, scheme=""),
+    "cone, the fitted Hamiltonian (a one-off gather, a scatter per stage)": CONE.format(
+        cell=2.0, scheme='[scheme]\nhamiltonian = "fitted"\n'),
     "cone, DG-P0": CONE.format(cell=2.0, scheme='[scheme]\nlayer = "dg"\n'),
     "cone, DG-P1 with its limiter": CONE.format(cell=2.5, scheme="[scheme]\ndegree = 1\n"),
     "poured, interpolated, a wall, cell direction": """

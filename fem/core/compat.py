@@ -391,6 +391,11 @@ def global_offset(V) -> int:
     return im.local_range[0] * V.dofmap.index_map_bs
 
 
+def local_to_global(V, n: int) -> np.ndarray:
+    """The global indices of the first n local dofs of the scalar space V (owned, then ghosts)."""
+    return np.asarray(V.dofmap.index_map.local_to_global(np.arange(n, dtype=np.int32)), dtype=np.int64)
+
+
 def owned_cells(mesh) -> int:
     return mesh.topology.index_map(mesh.topology.dim).size_local
 

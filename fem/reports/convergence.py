@@ -416,15 +416,17 @@ def run_report(scene: Scene, out: Path, chosen: list[Method], until: str, repeat
 
 # -- 2-D scenes: the tables with an exact solution -----------------------------------------
 TABLE_LEVELS = (1e-2, 3e-3)
-TABLE_FE_METHODS = (Method("fv-muscl", (), "fv", 0, "ssp"), Method("dg-p0-ssp", (), "dg", 0, "ssp"),
+TABLE_FE_METHODS = (Method("fv-muscl", (), "fv", 0, "ssp"), Method("fv-fitted", (), "fv", 0, "ssp", hamiltonian="fitted"),
+                    Method("dg-p0-ssp", (), "dg", 0, "ssp"),
                     Method("dg-p1-ssp", (), "dg", 1, "ssp"))
 TABLE_BASELINE = Method("cartesian-muscl", ())
 TABLE_METHODS = {m.name: m for m in TABLE_FE_METHODS + (TABLE_BASELINE,)}
 # the default ladders (cells along L): the strip's L = 100 d, the cone's radius 40 d
 TABLE_LADDERS = {"strip": {"dg-p0-ssp": (40, 57, 80, 113), "dg-p1-ssp": (40, 57, 80, 113),
-                     "fv-muscl": (21, 28, 40, 57, 80),
+                     "fv-muscl": (21, 28, 40, 57, 80), "fv-fitted": (21, 28, 40, 57, 80),
                      "cartesian-muscl": (40, 57, 80, 113, 160, 226, 320)},
-           "cone": {"fv-muscl": (13, 19, 27, 38, 54, 76, 108), "dg-p0-ssp": (13, 19, 27, 38),
+           "cone": {"fv-muscl": (13, 19, 27, 38, 54, 76, 108), "fv-fitted": (13, 19, 27, 38, 54, 76),
+                    "dg-p0-ssp": (13, 19, 27, 38),
                     "dg-p1-ssp": (13, 19, 27, 38, 54),
                     "cartesian-muscl": (20, 40, 80, 160)}}
 TABLE_COLUMNS = ("scheme", "kind", "cells", "cell_size", "dofs", "steps", "wall_s", "setup_s", "rel_l1_R", "rel_l1_h",
@@ -523,7 +525,8 @@ def _table_fe_run(ref: TableReference, m: Method, cells: int, times, comm) -> di
     cell = ref.L / cells
     sc = dataclasses.replace(
         sc, name=f"{sc.name}-{m.name}-{cells}", table=dataclasses.replace(sc.table, cell_size=cell),
-        scheme=dataclasses.replace(sc.scheme, degree=m.degree, layer=m.family),
+        scheme=dataclasses.replace(sc.scheme, degree=m.degree, layer=m.family,
+                                   hamiltonian=m.hamiltonian or sc.scheme.hamiltonian),
         output=dataclasses.replace(sc.output, times=tuple(repr(float(t)) for t in times), fields=False))
     t0 = time.perf_counter()
     r = table_run.run(sc, comm=comm)

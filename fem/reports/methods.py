@@ -24,6 +24,7 @@ class Method:
     ts: str | None = None
     cfl: float | None = None
     adapt_level: int | None = None  # an adaptive mesh (fem.open_cell.refine) this deep over the base cells of the ladder
+    hamiltonian: str | None = None  # a 2-D scheme's heap Hamiltonian (scheme.hamiltonian), if not the scene's
 
     @property
     def baseline(self) -> bool:

@@ -6,7 +6,7 @@ from fem.core.errors import SceneError
 
 DEGREES = (0, 1)
 DIRECTIONS = ("vertex", "cell")
-HAMILTONIANS = ("corrected", "hopf-lax")
+HAMILTONIANS = ("corrected", "hopf-lax", "fitted")
 ASSEMBLERS = ("fused", "dolfinx")
 LAYERS = ("dg", "fv")
 
@@ -23,6 +23,6 @@ def check_scheme_options(degree: int, direction: str, hamiltonian: str, assemble
     if direction not in DIRECTIONS:
         raise SceneError(f"scheme.direction is 'vertex' or 'cell', got {direction!r}")
     if hamiltonian not in HAMILTONIANS:
-        raise SceneError(f"scheme.hamiltonian is 'corrected' or 'hopf-lax', got {hamiltonian!r}")
+        raise SceneError(f"scheme.hamiltonian is 'corrected', 'fitted' or 'hopf-lax', got {hamiltonian!r}")
     if assembler not in ASSEMBLERS:
         raise SceneError(f"scheme.assembler of a 2-D scene is 'fused' or 'dolfinx', got {assembler!r}")

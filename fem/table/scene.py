@@ -21,7 +21,8 @@ A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
     degree = 0               # a "dg" layer: DG-P0 (monotone), or DG-P1 (vertex-based limiter; degree = 1
                              # alone means layer = "dg")
     direction = "vertex"     # s from the vertex-averaged ∇h (continuous P1), or "cell" (each triangle's ∇h)
-    hamiltonian = "corrected"  # |∇h| at the vertices: Hopf–Lax on curvature-corrected values, or "hopf-lax"
+    hamiltonian = "corrected"  # |∇h| at the vertices: Hopf–Lax on curvature-corrected values, "fitted" (cubic
+                             # least-squares gradients: no mesh imprint, fem.table.fitted), or "hopf-lax"
     step_fraction = 0.9      # Δt = step_fraction × (the SSP coefficient) × the forward-Euler bound
     epsilon = 1e-3           # the direction's regularisation, ε/θ_n
     assembler = "fused"      # the R form: FFCx's kernels in one numba loop (fem.table.compiled_stage), or
@@ -65,7 +66,8 @@ class HeapSpec:
 class TableSchemeSpec:
     degree: int = 0                  # the polynomial degree of R: DG-P0 (monotone) or DG-P1 (vertex-based limiter)
     direction: str = "vertex"        # s from the vertex-averaged ∇h (continuous P1), or "cell" (each triangle's)
-    hamiltonian: str = "corrected"   # |∇h| at the vertices: Hopf–Lax on curvature-corrected values, or "hopf-lax"
+    hamiltonian: str = "corrected"   # |∇h| at the vertices: Hopf–Lax on curvature-corrected values, "fitted"
+                                     # (cubic least-squares gradients, fem.table.fitted), or "hopf-lax"
     step_fraction: float = 0.9       # Δt as a fraction of the stable step (the SSP coefficient × forward Euler's)
     epsilon: float = 1e-3            # the direction's regularisation, ε/θ_n
     assembler: str = "fused"         # the R form: FFCx's kernels in one numba loop, or "dolfinx" (the reference)

@@ -74,7 +74,6 @@ and the step bound keeps R_T ≥ 0.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 import numba
@@ -85,6 +84,8 @@ from mpi4py import MPI
 from fem.core import compat
 from fem.core.errors import SceneError
 from fem.table.options import check_scheme_options
+from fem.table.vertex_kernels import (cell_layers, corner_geometry, p1_gradient, sector_descent,  # noqa: F401
+                                      sector_descent_pre, vertex_gradient_sums, vertex_sums)
 from fem.model import InterpolatedExchange, Model, SaturatedExchange, interpolated_rate
 
 log = logging.getLogger(__name__)
@@ -105,47 +106,6 @@ class TableModel:
         if isinstance(ex, InterpolatedExchange):
             return ex.xi_prime
         return getattr(self.model.velocity, "d", 1.0)
-
-
-# -- the monotone Hamiltonian (compiled) ---------------------------------------------------
-@numba.njit(cache=True, inline="always")
-def p1_gradient(X, cells, h, c):
-    """∇h on triangle c of the P1 field h."""
-    a, b, e = cells[c, 0], cells[c, 1], cells[c, 2]
-    x1, y1 = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
-    x2, y2 = X[e, 0] - X[a, 0], X[e, 1] - X[a, 1]
-    det = x1 * y2 - x2 * y1
-    d1, d2 = h[b] - h[a], h[e] - h[a]
-    return (d1 * y2 - d2 * y1) / det, (x1 * d2 - x2 * d1) / det
-
-
-@numba.njit(cache=True, inline="always")
-def sector_descent(ux, uy, wx, wy, dj, dl):
-    """The steepest descent from a vertex inside one triangle's sector, the triangle's other vertices
-    at (u, dj) and (w, dl) relative to it: the plane's |∇| when −∇ points into the sector, else the
-    larger of the two edge slopes."""
-    orient = ux * wy - uy * wx
-    gx, gy = (dj * wy - dl * uy) / orient, (ux * dl - wx * dj) / orient
-    val = max(-dj / math.sqrt(ux * ux + uy * uy), -dl / math.sqrt(wx * wx + wy * wy))
-    cu = -(ux * gy - uy * gx)                       # u × (−∇)
-    cw = -(gx * wy - gy * wx)                       # (−∇) × w
-    if cu * orient >= 0.0 and cw * orient >= 0.0:   # −∇ points into the sector
-        val = max(val, math.sqrt(gx * gx + gy * gy))
-    return val
-
-
-@numba.njit(cache=True, inline="always")
-def sector_descent_pre(ux, uy, wx, wy, dj, dl, inv_u, inv_w, inv_orient):
-    """`sector_descent` with the triangle's precomputed 1/|u|, 1/|w| and 1/(u × w)."""
-    gx, gy = (dj * wy - dl * uy) * inv_orient, (ux * dl - wx * dj) * inv_orient
-    val = max(-dj * inv_u, -dl * inv_w)
-    cu = -(ux * gy - uy * gx)                       # u × (−∇)
-    cw = -(gx * wy - gy * wx)                       # (−∇) × w
-    if cu * inv_orient >= 0.0 and cw * inv_orient >= 0.0:
-        g2 = gx * gx + gy * gy
-        if g2 > val * val or val < 0.0:
-            val = math.sqrt(g2)
-    return val
 
 
 @numba.njit(cache=True, inline="always")
@@ -189,27 +149,6 @@ def exchange_to_cells(cells, R, Rbar, erosion, deposition, uniform_erosion, out)
 
 
 @numba.njit(cache=True)
-def vertex_gradient_sums(X, cells, cells_g, areas, h, out):
-    """out[j] ← Σ |T| ∇h_T over the triangles T at the vertex whose vector node is j (divide by Σ |T|)."""
-    out[:] = 0.0
-    for c in range(cells.shape[0]):
-        gx, gy = p1_gradient(X, cells, h, c)
-        for k in range(3):
-            j = cells_g[c, k]
-            out[j, 0] += areas[c] * gx
-            out[j, 1] += areas[c] * gy
-
-
-@numba.njit(cache=True)
-def vertex_sums(cells, values, out):
-    """out[i] ← Σ values[T] over the triangles T at vertex i."""
-    out[:] = 0.0
-    for c in range(cells.shape[0]):
-        for k in range(3):
-            out[cells[c, k]] += values[c]
-
-
-@numba.njit(cache=True)
 def vertex_bounds(cells_h, cells_R, R, means, neg_lo, hi):
     """Kuzmin's vertex bounds of a DG-P1 layer: means[c] ← triangle means, hi[i] (and −neg_lo[i]) ←
     the largest (smallest) mean of the triangles at vertex i (both as maxima, for a max-reduction)."""
@@ -248,17 +187,6 @@ def limit_to_bounds(cells_h, cells_R, R, means, neg_lo, hi):
 _interpolated_rate = numba.njit(cache=True, inline="always")(interpolated_rate)
 
 
-def corner_geometry(X, cells) -> tuple[np.ndarray, np.ndarray]:
-    """(1/the length of the edge opposite each corner, 1/(twice the signed area)) of every triangle: the
-    fixed geometry `vertex_descent` reads."""
-    P = X[cells]
-    inv_len = np.ascontiguousarray(1.0 / np.stack(
-        [np.linalg.norm(P[:, (k + 2) % 3] - P[:, (k + 1) % 3], axis=1) for k in range(3)], axis=1))
-    inv_orient = 1.0 / ((P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1])
-                        - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0]))
-    return inv_len, inv_orient
-
-
 @numba.njit(cache=True)
 def vertex_descent(X, cells, h, g, node_of_vertex, corrected, inv_len, inv_orient, H):
     """H[i] ← Ĥ_i, the 1-ring Hopf–Lax steepest descent of vertex i of the P1 field h as a maximum over its
@@ -292,19 +220,8 @@ def vertex_descent(X, cells, h, g, node_of_vertex, corrected, inv_len, inv_orien
 
 @numba.njit(cache=True)
 def heap_cells(X, cells, h, g, node_of_vertex, corrected, areas, cells_R, R, H, layer, means, inv_len, inv_orient):
-    """The triangles' pass of the heap: H ← `vertex_descent`; layer[i] ← Σ |T| max(R̄_T, 0) over the
-    triangles at vertex i (divide by Σ |T| for the mean layer at i), means[c] ← R̄_T."""
-    layer[:] = 0.0
-    m = cells_R.shape[1]
-    for c in range(cells.shape[0]):
-        total = 0.0
-        for k in range(m):
-            total += R[cells_R[c, k]]
-        mean = total / m
-        means[c] = mean
-        w = areas[c] * max(mean, 0.0)
-        for k in range(3):
-            layer[cells[c, k]] += w
+    """The triangles' pass of the heap: H ← `vertex_descent`, and `cell_layers`."""
+    cell_layers(cells, areas, cells_R, R, layer, means)
     vertex_descent(X, cells, h, g, node_of_vertex, corrected, inv_len, inv_orient, H)
 
 
@@ -378,6 +295,7 @@ class TableScheme:
         check_scheme_options(degree, direction, hamiltonian, assembler, layer)
         self.layer = layer
         self.corrected = hamiltonian == "corrected"
+        self.fitted = hamiltonian == "fitted"                  # fem.table.fitted
         self.mesh, self.facet_tags, self.sides, self.smodel = mesh, facet_tags, sides, smodel
         self.comm = mesh.comm
         self.degree = degree
@@ -431,7 +349,7 @@ class TableScheme:
         if degree == 1:
             self._lo = compat.function(self.Vh, "minus_lower_bound")
             self._hi = compat.function(self.Vh, "upper_bound")
-        if self.continuous_direction or self.corrected:
+        if self.continuous_direction or self.corrected or self.fitted:
             self.Vg = compat.space_on(mesh, "CG", 1, shape=(2,))
             self.grad_h = compat.function(self.Vg, "grad_h")
             self.cells_g = np.ascontiguousarray(compat.cell_dofs(self.Vg, ncells), dtype=np.int64)
@@ -441,6 +359,10 @@ class TableScheme:
             self._weight_g = self._weight[node][:, None]
             self._node_of_vertex = np.empty_like(node)          # vertex i's row in grad_h
             self._node_of_vertex[node] = np.arange(len(node))
+        if self.fitted:
+            from fem.table.fitted import VertexFits
+            self.fits = VertexFits(self)
+            self._limitedf = compat.function(self.Vh, "limited_correction")
         self.rhs_R = None
         self._forms(ufl.TestFunction(self.VR))
         self.source = source
@@ -560,6 +482,10 @@ class TableScheme:
         xi_prime = 0.0 if saturated else ex.xi_prime
         h, R = self.h.x.array, self.R.x.array
         H, layer = self._Hf.x.array, self._meanf.x.array
+        if self.fitted:
+            self._fitted_exchange(dh, theta_n, saturated, ex.v_uh, xi_prime)
+            self.exch.x.array[self.cells_0] = self._exch_cell
+            return
         needs_g = self.continuous_direction or self.corrected
         g = self.grad_h.x.array.reshape(-1, 2) if needs_g else self._no_g
         weight_g = self._weight_g if needs_g else self._no_g
@@ -581,6 +507,28 @@ class TableScheme:
                                     self.d_deposit, self.cells_h, self._Rcell, self._uniform_erosion, self._ero,
                                     self._dep, dh[: self.nh], self._exch_cell)
         self.exch.x.array[self.cells_0] = self._exch_cell
+
+    def _fitted_exchange(self, dh, theta_n, saturated, v_uh, xi_prime) -> None:
+        """`exchange` with the fitted Hamiltonian (fem.table.fitted): the area-averaged gradients (the
+        direction, and the descent on the table's edge), the fits, the descent and its reductions, the
+        dissipation, then the vertex rates and the triangles' sources as in the default."""
+        from fem.table.fitted import add_dissipation, heap_cells_fitted
+
+        self.update_direction()
+        fits = self.fits
+        fit = fits()
+        g = fits.gradients(self.grad_h.x.array.reshape(-1, 2), self._node_of_vertex, theta_n)
+        H, layer, limited = self._Hf.x.array, self._meanf.x.array, self._limitedf.x.array
+        heap_cells_fitted(self.X, self.cells_h, self.h.x.array, g, fits.kappa, self.areas_cell, self.cells_R, self.R.x.array,
+                          H, layer, self._Rcell, self._inv_len, self._inv_orient, limited)
+        if self.comm.size > 1:
+            compat.ghost_reduce(self._Hf, "max")
+            compat.ghost_reduce(self._limitedf, "max")
+            compat.ghost_reduce(self._meanf, "add")
+        add_dissipation(self.h.x.array, fit, fits.ell, fits.trust, limited, fits.alpha, H)
+        heap_vertices_and_cells(H, layer, self._weight, self._fixed_mask, theta_n, saturated, v_uh, xi_prime,
+                                self.d_deposit, self.cells_h, self._Rcell, self._uniform_erosion, self._ero,
+                                self._dep, dh[: self.nh], self._exch_cell)
 
     def update_direction(self) -> None:
         """grad_h ← the area-weighted mean of the P1 gradients at each vertex (the vertex direction)."""

@@ -58,7 +58,7 @@ def build(triangles: float, degree: int, comm=MPI.COMM_WORLD, assembler: str = "
     """(surface, h, R, dh, dR, outflow) of the cone's table at about `triangles` triangles."""
     h_cell = cell_size_for(triangles)
     sc = table_scene.load(ROOT / "runs" / "cone.toml", [f"table.size=[{RADIUS}]", f"table.cell_size={h_cell}",
-                                                 f"scheme.degree={degree}"])
+                                                 f"scheme.degree={degree}", "scheme.hamiltonian='corrected'"])
     mesh, tags, sides, delta_of = table_run.build_table(sc.table, comm)
     surf = TableScheme(mesh, tags, sides, sc.table_model(), degree=degree, direction=sc.scheme.direction,
                    hamiltonian=sc.scheme.hamiltonian, assembler=assembler)

@@ -35,7 +35,8 @@ def run(ranks: int, triangles: float, until: float, degree: int, out: Path) -> d
     cmd = ["mpirun", "-n", str(ranks), "--allow-run-as-root", "--oversubscribe", "--bind-to", "none",
            sys.executable, "-m", "fem", "run", str(ROOT / "runs" / "cone.toml"),
            "--set", f"table.size=[{RADIUS}]", "--set", f"table.cell_size={cell_size_for(triangles)}",
-           "--set", f"scheme.degree={degree}", "--set", f"output.times=[{until}]", "--set", "output.fields=false",
+           "--set", f"scheme.degree={degree}", "--set", "scheme.hamiltonian='corrected'",
+           "--set", f"output.times=[{until}]", "--set", "output.fields=false",
            "--out", str(out), "--overwrite", "--quiet"]
     env = mpi_env()
     subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)

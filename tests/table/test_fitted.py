@@ -68,3 +68,22 @@ def test_fitted_hamiltonian_on_the_strip():
         result, err = exact2d.strip_errors(sc)
         assert abs(result.summary["mass_balance"]) <= 1e-10
         assert np.all(err[:, 0] <= 0.01), (cell, err)
+
+
+@pytest.mark.slow
+def test_fitted_hamiltonian_at_the_poured_equilibrium():
+    """The poured disc of fem.table.exact.poured_scene (20 d, cell 2 d, the interpolated exchange) with
+    the fitted Hamiltonian: h = θ_n (L − r) to 2% (measured 4.9e-4; the default 1.4e-3), Q(R) = F/(2πr)
+    to 7.5% (measured 7.1%; the default 8.5%), the outflow equal to the input to 1e-3, and well-balanced:
+    continued for t = L/(Γd), h and R move by ≤ 1e-6 (measured 3.0e-8 and 3.3e-7)."""
+    from fem.table import run as table_run
+
+    sc = exact2d.poured_scene()
+    sc = dataclasses.replace(sc, scheme=dataclasses.replace(sc.scheme, hamiltonian="fitted"))
+    r = table_run.run(sc)
+    assert abs(r.summary["mass_balance"]) <= 1e-10 and r.summary["table"]["min_R_rel"] >= -1e-12
+    eq = exact2d.poured_equilibrium(r, source_radius=4.0)
+    assert eq["rel_l1_h"] <= 0.02 and eq["rel_l1_Q"] <= 0.075, eq
+    assert abs(eq["outflow_over_F_minus_1"]) <= 1e-3, eq
+    drift = exact2d.equilibrium_drift(r, duration=20.0)
+    assert drift["drift_h"] <= 1e-6 and drift["drift_R"] <= 1e-6, drift

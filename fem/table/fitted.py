@@ -9,9 +9,10 @@ of s with k lobes changes ∇·s by k times itself, so R shows the six direction
 patches as spokes.  `scheme.hamiltonian = "fitted"` removes both:
 
 1. **The fit.**  At every vertex i off the table's edge, a weighted least-squares cubic through the
-   values of its 2-ring and itself (weights 1 at i and (ℓ_i/|x_j − x_i|)⁴ elsewhere, ℓ_i the rms
-   distance of the stencil): its value c_i and gradient g_i.  Exact for cubic heaps, so g_i is third
-   order (fewer than 12 points: a quadratic).  The coefficients are computed once; a stage is one
+   values of its 2-ring and itself (each equation scaled by 1 at i and (ℓ_i/|x_j − x_i|)⁴ elsewhere, so
+   the squared residuals weigh (ℓ_i/|x_j − x_i|)⁸; ℓ_i the rms distance of the stencil): its value c_i
+   and gradient g_i.  Exact for cubic heaps, so g_i is third order (fewer than 12 points: a quadratic;
+   fewer than 8: a plane).  The coefficients are computed once; a stage is one
    sparse product (`apply_fits`).
 2. **Its trust** (`blend_gradients`).  A stencil that crosses a kink (a ridge, a valley, a front) gives
    a wrong g_i.  φ_i = b(|g_i − a_i|/(τ s)) · b(|h_i − c_i|/(ν ℓ_i s)), with a_i the area-averaged
@@ -41,7 +42,7 @@ falls at order 3.9 to 3e-5 of θ, a twentieth of the default's error; the cone o
 38 cells per radius has an imprint of 1.65% (median ring) and 8.84% (worst) against 9.97% and 22.5%.
 The ridge vertices keep their value to 1e-6 of the heap's size, the flanks next to them to 1e-4 (the
 default: exact).  The price: the 30° strip's R is 0.69% off at 2.5 d (the default: 0.45%), and a
-stage costs 1.3 times the default's.
+stage costs 1.35 times the default's (benchmarks/table_fitted_stage.py).
 """
 from __future__ import annotations
 
@@ -49,13 +50,13 @@ import numba
 import numpy as np
 from scipy import sparse
 
-from fem.table.vertex_kernels import cell_layers, sector_descent_pre
+from fem.table.vertex_kernels import cell_layers, minmod3, sector_descent_pre
 
 DEGREE = 3
 WEIGHT_POWER = 4          # w_j = (ℓ/|d_j|)^4
 DISSIPATION = 2.0         # α
-AGREEMENT = 0.01          # τ: the fit is trusted where it is within about τ|g| of the area-averaged gradient
-NOISE = 5e-3              # and where its residual |h_i − c_i| is below NOISE ℓ|g|: a smooth heap's, not a kink's
+AGREEMENT_TOLERANCE = 0.01  # τ: the fit is trusted where it is within about τ|g| of the area-averaged gradient
+RESIDUAL_TOLERANCE = 5e-3  # ν: and where its residual |h_i − c_i| is below about ν ℓ|g|: a smooth heap's, not a kink's
 
 
 def monomials(dx: np.ndarray, dy: np.ndarray, degree: int) -> np.ndarray:
@@ -132,21 +133,12 @@ def apply_fits(values, ptr, idx, C, out):
         out[k, 2] = gy
 
 
-@numba.njit(cache=True, inline="always")
-def _minmod3(a, b, c):
-    if a > 0.0 and b > 0.0 and c > 0.0:
-        return min(a, b, c)
-    if a < 0.0 and b < 0.0 and c < 0.0:
-        return max(a, b, c)
-    return 0.0
-
-
 @numba.njit(cache=True)
 def fitted_descent(X, cells, h, g, kappa, inv_len, inv_orient, H, limited):
-    """H[i] ← the sector descent at i on the corrected values h_j − minmod(B, κA, κC) (module doc, step 2),
-    maximised over this rank's triangles at i, with κ = 1 + min(φ_i, φ_j): the default's minmod(A, B, C)
-    where the fit is not trusted (φ = 0), minmod(B, 2A, 2C) where it is.  limited[i] ← 1 if any correction
-    at i was not B.  g: the blended gradients of every local vertex (`blend_gradients`), trust: φ."""
+    """H[i] ← the sector descent at i on the corrected values h_j − minmod(B, κ_i A, κ_i C) (module doc, step 3),
+    maximised over this rank's triangles at i: κ_i = 1 is the corrected Hamiltonian's limiter (the fit not
+    trusted), κ_i = 2 keeps B on a smooth heap.  limited[i] ← 1 if any correction at i was not B.
+    g, kappa: the blended gradients and κ of every local vertex (`blend_gradients`)."""
     H[:] = 0.0
     limited[:] = 0.0
     for c in range(cells.shape[0]):
@@ -158,14 +150,13 @@ def fitted_descent(X, cells, h, g, kappa, inv_len, inv_orient, H, limited):
             gj_u = g[j, 0] * ux + g[j, 1] * uy
             dj = h[j] - h[i]
             bj = dj - gi_u
-            kj = kappa[i]
-            cj = _minmod3(bj, 0.5 * kj * (gj_u - gi_u), kj * (gj_u - dj))
+            kappa_i = kappa[i]
+            cj = minmod3(bj, 0.5 * kappa_i * (gj_u - gi_u), kappa_i * (gj_u - dj))
             gi_w = g[i, 0] * wx + g[i, 1] * wy
             gl_w = g[l, 0] * wx + g[l, 1] * wy
             dl = h[l] - h[i]
             bl = dl - gi_w
-            kl = kappa[i]
-            cl = _minmod3(bl, 0.5 * kl * (gl_w - gi_w), kl * (gl_w - dl))
+            cl = minmod3(bl, 0.5 * kappa_i * (gl_w - gi_w), kappa_i * (gl_w - dl))
             if cj != bj or cl != bl:
                 limited[i] = 1.0
             H[i] = max(H[i], sector_descent_pre(ux, uy, wx, wy, dj - cj, dl - cl, inv_len[c, (k + 2) % 3],
@@ -280,9 +271,8 @@ class VertexFits:
     def gradients(self, area_g: np.ndarray, node_of_vertex: np.ndarray, floor: float) -> np.ndarray:
         """The gradient the descent reads at every local vertex (`blend_gradients`); self.trust ← φ."""
         blend_gradients(self.surface.h.x.array, self.fit, self.ell, area_g, node_of_vertex, self.on_edge, floor,
-                        AGREEMENT, NOISE, self.g, self.trust, self.kappa)
+                        AGREEMENT_TOLERANCE, RESIDUAL_TOLERANCE, self.g, self.trust, self.kappa)
         return self.g
-
 
 
 def mesh_hamiltonian(X: np.ndarray, cells: np.ndarray, floor: float):
@@ -308,7 +298,7 @@ def mesh_hamiltonian(X: np.ndarray, cells: np.ndarray, floor: float):
         vertex_gradient_sums(X, cells, cells, area, h, g_area)
         g_area[:] /= weight[:, None]
         apply_fits(h, ptr, idx, C, fit)
-        blend_gradients(h, fit, ell, g_area, node, on_edge, floor, AGREEMENT, NOISE, g, trust, kappa)
+        blend_gradients(h, fit, ell, g_area, node, on_edge, floor, AGREEMENT_TOLERANCE, RESIDUAL_TOLERANCE, g, trust, kappa)
         fitted_descent(X, cells, h, g, kappa, inv_len, inv_orient, out, limited)
         add_dissipation(h, fit, ell, trust, limited, DISSIPATION, out)
     return hamiltonian

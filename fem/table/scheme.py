@@ -38,6 +38,8 @@ gradients g: ½ d·(g_j − g_i), h_j − h_i − g_i·d and g_j·d − (h_j −
 heap; across a kink (a ridge, a valley, a front) one of them is 0 or of the other sign, the
 correction drops and the scheme is the monotone one there, so ridges stay exact and valleys open.
 The corrected scheme is not monotone where it corrects; it is stepped under the same bound.
+`scheme.hamiltonian = "fitted"` (fem.table.fitted) replaces the vertex-averaged gradients by cubic
+least-squares fits where they can be trusted: its error has no mesh symmetry, so the cone shows no spokes.
 
 The rolling layer: upwind DG-P0 assembled from UFL
 ---------------------------------------------------
@@ -84,7 +86,7 @@ from mpi4py import MPI
 from fem.core import compat
 from fem.core.errors import SceneError
 from fem.table.options import check_scheme_options
-from fem.table.vertex_kernels import (cell_layers, corner_geometry, p1_gradient, sector_descent,  # noqa: F401
+from fem.table.vertex_kernels import (cell_layers, corner_geometry, minmod3, sector_descent,  # noqa: F401
                                       sector_descent_pre, vertex_gradient_sums, vertex_sums)
 from fem.model import InterpolatedExchange, Model, SaturatedExchange, interpolated_rate
 
@@ -106,16 +108,6 @@ class TableModel:
         if isinstance(ex, InterpolatedExchange):
             return ex.xi_prime
         return getattr(self.model.velocity, "d", 1.0)
-
-
-@numba.njit(cache=True, inline="always")
-def minmod3(a, b, c):
-    """The smallest of three numbers of one sign, else 0."""
-    if a > 0.0 and b > 0.0 and c > 0.0:
-        return min(a, b, c)
-    if a < 0.0 and b < 0.0 and c < 0.0:
-        return max(a, b, c)
-    return 0.0
 
 
 @numba.njit(cache=True, inline="always")
@@ -480,12 +472,12 @@ class TableScheme:
         ex = m.exchange
         saturated = isinstance(ex, SaturatedExchange)
         xi_prime = 0.0 if saturated else ex.xi_prime
-        h, R = self.h.x.array, self.R.x.array
-        H, layer = self._Hf.x.array, self._meanf.x.array
         if self.fitted:
             self._fitted_exchange(dh, theta_n, saturated, ex.v_uh, xi_prime)
             self.exch.x.array[self.cells_0] = self._exch_cell
             return
+        h, R = self.h.x.array, self.R.x.array
+        H, layer = self._Hf.x.array, self._meanf.x.array
         needs_g = self.continuous_direction or self.corrected
         g = self.grad_h.x.array.reshape(-1, 2) if needs_g else self._no_g
         weight_g = self._weight_g if needs_g else self._no_g

@@ -1,6 +1,7 @@
 """The compiled kernels on the P1 heap's triangles and vertices that the Hamiltonians share
 (fem.table.scheme's Hopf–Lax and corrected ones, fem.table.fitted's): a triangle's gradient, the steepest
-descent inside one triangle's sector, the fixed corner geometry, and the vertex sums."""
+descent inside one triangle's sector, the minmod of three estimates, the fixed corner geometry, and the
+vertex sums."""
 from __future__ import annotations
 
 import math
@@ -96,3 +97,13 @@ def cell_layers(cells, areas, cells_R, R, layer, means):
         w = areas[c] * max(mean, 0.0)
         for k in range(3):
             layer[cells[c, k]] += w
+
+
+@numba.njit(cache=True, inline="always")
+def minmod3(a, b, c):
+    """The smallest of three numbers of one sign, else 0."""
+    if a > 0.0 and b > 0.0 and c > 0.0:
+        return min(a, b, c)
+    if a < 0.0 and b < 0.0 and c < 0.0:
+        return max(a, b, c)
+    return 0.0

@@ -23,7 +23,7 @@ FV_TOLERANCE = 1e-12
 # a disc with its open rim (saturated), and a rotated rectangle with a wall and three open sides
 # (interpolated: the flux is taken at max(R, 0), so the negative values below matter)
 TABLES = {
-    "disc": (ROOT / "runs" / "cone.toml", ["table.size=[40]", "table.cell_size=5"]),
+    "disc": (ROOT / "runs" / "cone.toml", ["table.size=[40]", "table.cell_size=5", "scheme.hamiltonian='corrected'"]),
     "rectangle with a wall": (ROOT / "runs" / "pour_disc.toml",
                               ["table.shape='rectangle'", "table.size=[30, 20]", "table.angle=30",
                                "table.cell_size=3", "table.walls=['left']"]),

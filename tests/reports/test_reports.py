@@ -121,3 +121,14 @@ def test_the_finite_volume_stage_and_its_one_loop_agree_bitwise():
     assert set(run["times"]) == {"fem", "one loop", "heap (gradients, descent, exchange)", "layer gradients",
                                  "layer fluxes"}
     assert run["ratio"] > 0 and all(len(t) == 1 and t[0] > 0 for t in run["times"].values())
+
+
+def test_the_fitted_stage_benchmark_times_both_hamiltonians():
+    """benchmarks/table_fitted_stage.py: one row per Hamiltonian at a size, each timed, and the fitted
+    scheme's set-up (its least-squares fits) counted."""
+    spec = importlib.util.spec_from_file_location("table_fitted_stage", REPO / "benchmarks" / "table_fitted_stage.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rows = bench.measure(1500, rounds=1, calls=1)
+    assert [r["hamiltonian"] for r in rows] == ["corrected", "fitted"]
+    assert all(r["ns_per_triangle"] > 0 and r["setup_s"] > 0 for r in rows) and rows[0]["triangles"] > 1000

@@ -52,7 +52,7 @@ def test_convergence_on_a_2d_scene_writes_the_report(tmp_path):
         e = [float(r["rel_l1_R"]) for r in rows if r["scheme"] == name]
         assert max(e) < 0.05, (name, e)
         if name != "fv-fitted":      # on the strip the fitted Hamiltonian's R does not fall from 20 to 28 cells
-            assert e[1] < e[0], (name, e)   # (0.96%, 1.06%: docs/2d.md, its trust across the smeared front)
+            assert e[1] < e[0], (name, e)   # (0.96%, 1.06% here; its order there is 0.61: docs/2d.md)
     info = json.loads((out / "work_precision.json").read_text())
     assert info["reference"] == "strip" and [r["level"] for r in info["ratios"]] == [1e-2, 3e-3]
     assert (out / "work_precision.png").stat().st_size > 10_000 and (out / "orders.csv").is_file()

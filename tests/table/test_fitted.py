@@ -1,5 +1,6 @@
 """The fitted Hamiltonian (fem.table.fitted, `scheme.hamiltonian = "fitted"`) on whole runs: the cone's
-imprint and error against the radial reduction, side by side with the default, and the strip.
+imprint and error against the radial reduction, side by side with the default, the strip, and the
+poured disc's equilibrium.
 
 (Its Hamilton–Jacobi properties, ridge, valley and the unbiased |∇h| of a cone, are in
 tests/table/test_hamilton_jacobi.py; serial against two ranks in tests/test_mpi.py.)
@@ -15,28 +16,15 @@ from mpi4py import MPI
 from fem.table import exact as exact2d
 
 
-def _cone_run(hamiltonian: str) -> dict:
+def _cone_run(method: str) -> dict:
+    """runs/cone40.toml at 38 cells per radius with the report's method (fem.reports.convergence): its
+    errors, and the imprint's largest median and worst ring over the output times."""
     import fem
     from fem.reports import convergence
 
-    sc = fem.load_scene("runs/cone40.toml", [f"scheme.hamiltonian='{hamiltonian}'"])
-    ref = convergence.TableReference(sc)
-    frames = []
-    import fem.table.imprint as imprint_module
-
-    measure = imprint_module.imprint
-
-    def recorded(*args, **kwargs):
-        found = measure(*args, **kwargs)
-        frames.append(found)
-        return found
-    imprint_module.imprint = recorded
-    try:
-        out = convergence._table_fe_run(ref, convergence.TABLE_METHODS["fv-muscl"], 38, ref.times, MPI.COMM_WORLD)
-    finally:
-        imprint_module.imprint = measure
-    out["frames"] = frames
-    return out
+    ref = convergence.TableReference(fem.load_scene("runs/cone40.toml"))
+    assert len(ref.times) == 4
+    return convergence._table_fe_run(ref, convergence.TABLE_METHODS[method], 38, ref.times, MPI.COMM_WORLD)
 
 
 @pytest.mark.slow
@@ -46,11 +34,9 @@ def test_fitted_hamiltonian_removes_the_cone_imprint():
     the median ring and 10% in the worst at every output time (measured 1.65% and 8.84%), where the
     default's is 9.97% and 22.5%; the largest rel. L1 error of R over the output times is 0.42%
     (the default's 2.10%), and R at t₁ 0.28% (0.71%)."""
-    fitted, default = _cone_run("fitted"), _cone_run("corrected")
-    assert len(fitted["frames"]) == 4 and len(default["frames"]) == 4
-    for found in fitted["frames"]:
-        assert found.median <= 0.03 and found.worst <= 0.10, (found.median, found.worst)
-    assert max(f.median for f in default["frames"]) > 0.05          # the measure sees the default's spokes
+    fitted, default = _cone_run("fv-fitted"), _cone_run("fv-muscl")
+    assert fitted["imprint_median"] <= 0.03 and fitted["imprint_worst"] <= 0.10, fitted
+    assert default["imprint_median"] > 0.05                         # the measure sees the default's spokes
     assert fitted["rel_l1_R_full"] <= 0.005 and fitted["rel_l1_R_full"] < 0.25 * default["rel_l1_R_full"]
     assert fitted["rel_l1_R"] < 0.5 * default["rel_l1_R"]
     assert abs(fitted["mass_balance"]) <= 1e-10
@@ -59,9 +45,8 @@ def test_fitted_hamiltonian_removes_the_cone_imprint():
 @pytest.mark.slow
 def test_fitted_hamiltonian_on_the_strip():
     """The 30° strip with the finite volume: R within 1% of the open cell at t₁ and t₂ on cells of
-    2.5 d and 1.25 d (measured 0.69/0.84% and 0.49/0.53%; the default: 0.45/0.23% and 0.21/0.14%).  The
-    strip's R is sensitive to the heap's transverse uniformity (it rolls straight down its columns), and
-    the fit's trust, which fades in and out across the smeared front, costs it that much."""
+    2.5 d and 1.25 d (measured 0.69/0.84% and 0.49/0.53%; the default: 0.45/0.23% and 0.21/0.14%: on the
+    strip the fitted Hamiltonian is the worse one, docs/2d.md)."""
     for cell in (2.5, 1.25):
         sc = exact2d.strip_scene(30.0, cell, layer="fv")
         sc = dataclasses.replace(sc, scheme=dataclasses.replace(sc.scheme, hamiltonian="fitted"))

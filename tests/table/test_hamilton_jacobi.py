@@ -47,7 +47,8 @@ def _areas(X, cells):
 
 
 def _descent(hamiltonian, X, cells):
-    """H(h, out): out ← Ĥ of the P1 field h at every vertex, by the runs' kernel (`vertex_descent`)."""
+    """H(h, out): out ← Ĥ of the P1 field h at every vertex, by the runs' kernels (`vertex_descent`; the
+    fitted one's through fem.table.fitted.mesh_hamiltonian)."""
     inv_len, inv_orient = corner_geometry(X, cells)
     node = np.arange(len(X))
     if hamiltonian == "fitted":

@@ -72,3 +72,21 @@ def test_fitted_hamiltonian_at_the_poured_equilibrium():
     assert abs(eq["outflow_over_F_minus_1"]) <= 1e-3, eq
     drift = exact2d.equilibrium_drift(r, duration=20.0)
     assert drift["drift_h"] <= 1e-6 and drift["drift_R"] <= 1e-6, drift
+
+
+@pytest.mark.slow
+def test_the_poured_scene_meets_its_flux_with_the_fitted_hamiltonian():
+    """runs/pour_disc.toml (50 d, cell 2.5 d, to t = 1600), which chooses the fitted Hamiltonian: at its
+    equilibrium Q(R) = F/(2πr) to 5% (measured 3.6%; the default Hamiltonian 6.8%), h = θ_n (L − r) to
+    2% (measured 4.2e-5), the outflow equal to F to 1e-3 (1.2e-8); balance and sign."""
+    from pathlib import Path
+
+    from fem.table import run as table_run, scene as table_scene
+
+    sc = table_scene.load(Path(__file__).resolve().parents[2] / "runs" / "pour_disc.toml")
+    assert sc.scheme.hamiltonian == "fitted"
+    r = table_run.run(sc)
+    assert abs(r.summary["mass_balance"]) <= 1e-10 and r.summary["table"]["min_R_rel"] >= -1e-12
+    eq = exact2d.poured_equilibrium(r, source_radius=6.0)
+    assert eq["rel_l1_Q"] <= 0.05 and eq["rel_l1_h"] <= 0.02, eq
+    assert abs(eq["outflow_over_F_minus_1"]) <= 1e-3, eq

@@ -111,9 +111,9 @@ def fit_stencils(X: np.ndarray, rings: sparse.csr_matrix, vertices: np.ndarray):
         M = monomials(d[..., 0], d[..., 1], degree) * w[..., None]
         P = np.linalg.pinv(M) * w[:, None, :]                                   # (m, unknowns, size)
         rows = np.stack([P[:, 0], P[:, 1] / scale[:, None], P[:, 2] / scale[:, None]], axis=-1)
-        for k, v in enumerate(which):
-            idx[ptr[v]:ptr[v + 1]] = nb[k]
-            C[ptr[v]:ptr[v + 1]] = rows[k]
+        at = ptr[which][:, None] + np.arange(size)[None, :]                      # the batch's entries
+        idx[at] = nb
+        C[at] = rows
         ell[which] = scale
     return ptr, idx, C, ell
 

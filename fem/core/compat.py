@@ -9,7 +9,8 @@ Nothing outside this module asks which one it has.  The differences handled here
 * the PETSc vector of a Function: `Function.vector` against `Function.x.petsc_vec`;
 * the compiled form: `fem.form` is the C++ form (0.5) or wraps it in `_cpp_object` (0.9),
   and its JIT options are `jit_params` (0.5) or `jit_options` (0.9);
-* ghosting: `create_mesh(..., ghost_mode=)` against a cell partitioner;
+* ghosting: `create_mesh(..., ghost_mode=)` against a cell partitioner, and the facet tags'
+  `distribute_entity_data`;
 * dof maps and geometry maps: an AdjacencyList (0.5) or a 2-D array (0.9).
 """
 from __future__ import annotations
@@ -74,17 +75,32 @@ def _create_mesh(comm: MPI.Comm, cells: np.ndarray, x: np.ndarray, ghost_mode):
     return _mesh.create_mesh(comm, cells, x, _coordinate_domain(), ghost_mode=ghost_mode)
 
 
-def gmsh_mesh(model, comm: MPI.Comm, gdim: int = 2):
-    """(mesh, facet tags) of a gmsh model on rank 0, partitioned with ghosts across shared facets
-    (the interior-facet integrals of DG need the neighbour across a partition edge)."""
+def triangle_mesh(comm: MPI.Comm, cells: np.ndarray, x: np.ndarray, facets: np.ndarray,
+                  facet_values: np.ndarray):
+    """(mesh, facet tags) from rank 0's arrays in gmsh's numbering (0-based): straight triangles
+    `cells` (m, 3), vertex coordinates `x` (n, 2), tagged boundary edges `facets` (k, 2) with their
+    `facet_values`; partitioned with ghosts across shared facets (the interior-facet integrals of DG
+    need the neighbour across a partition edge).  The other ranks pass empty arrays.  What
+    `gmshio.model_to_mesh` does, without its cell tags (a table has one surface)."""
     from dolfinx.io import gmshio
 
+    cells = np.ascontiguousarray(cells, dtype=np.int64)[:, gmshio.cell_perm_array(_mesh.CellType.triangle, 3)]
+    facets = np.ascontiguousarray(facets, dtype=np.int64)[:, gmshio.cell_perm_array(_mesh.CellType.interval, 2)]
+    x = np.ascontiguousarray(x, dtype=np.float64)
     if BASIX_UFL:
+        from dolfinx.io.utils import distribute_entity_data
+
         partitioner = _mesh.create_cell_partitioner(_mesh.GhostMode.shared_facet) if comm.size > 1 else None
-        mesh, _, facets = gmshio.model_to_mesh(model, comm, 0, gdim=gdim, partitioner=partitioner)
+        mesh = _mesh.create_mesh(comm, cells, x, gmshio.ufl_mesh(2, 2, dtype=np.float64), partitioner)
+        entities, values = distribute_entity_data(mesh, 1, facets, facet_values.astype(np.int32))
     else:                                          # 0.5: create_mesh ghosts shared facets by default
-        mesh, _, facets = gmshio.model_to_mesh(model, comm, 0, gdim=gdim)
-    return mesh, facets
+        mesh = _mesh.create_mesh(comm, cells, x, gmshio.ufl_mesh(2, 2))
+        entities, values = dolfinx.cpp.io.distribute_entity_data(mesh._mesh, 1, facets, facet_values.astype(np.int32))
+    mesh.topology.create_connectivity(1, 2)
+    tags = _mesh.meshtags_from_entities(mesh, 1, dolfinx.cpp.graph.AdjacencyList_int32(entities),
+                                        values.astype(np.int32, copy=False))
+    tags.name = "Facet tags"
+    return mesh, tags
 
 
 def ghost_reduce(f, op: str) -> None:

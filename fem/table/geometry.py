@@ -24,6 +24,7 @@ its boundary kinds by the physical groups ``open`` and ``wall`` of its curves.
 """
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 from dataclasses import dataclass, field
@@ -219,34 +220,96 @@ def _gmsh():
 
 def build(spec: TableSpec, comm):
     """(mesh, facet_tags) of the table: triangles partitioned over `comm`; a built-in shape's facets are
-    tagged with their side's number (1, 2, …; a disc's rim 1), a file's with OPEN or WALL."""
+    tagged with their side's number (1, 2, …; a disc's rim 1), a file's with OPEN or WALL.  Rank 0
+    meshes the table with gmsh, or reads a built-in shape's mesh from the cache
+    (fem.table.mesh_cache), and DOLFINx distributes it."""
     from fem.core import compat
+    from fem.table.mesh_cache import MeshArrays
 
     _validate(spec)
     if spec.file is None:
         outline(spec)                              # every error of the shape before gmsh starts
-    gmsh = _gmsh()
-    gmsh.option.setNumber("General.Terminal", 0)
-    err = None
-    try:
-        gmsh.model.add("table")
-        if comm.rank == 0:
-            try:
-                if spec.file is not None:
-                    gmsh.merge(str(spec.file))
-                    err = _check_msh(gmsh)
-                else:
-                    _gmsh_model(spec, gmsh)
-            except Exception as exc:                 # gmsh raises plain Exceptions with its log line
-                err = f"table: gmsh could not build the mesh: {exc}"
-        err = comm.bcast(err, root=0)
-        if err:
-            raise SceneError(err)
-        mesh, facets = compat.gmsh_mesh(gmsh.model, comm, gdim=2)
-    finally:
-        gmsh.model.remove()
+    arrays, err = MeshArrays.empty(), None
+    if comm.rank == 0:
+        try:
+            arrays = _mesh_arrays(spec)
+        except SceneError as exc:
+            err = str(exc)
+    err = comm.bcast(err, root=0)
+    if err:
+        raise SceneError(err)
+    mesh, facets = compat.triangle_mesh(comm, arrays.cells, arrays.x, arrays.facets, arrays.facet_values)
+    del arrays
     _check_mesh(mesh, facets, comm)
     return mesh, facets
+
+
+def _mesh_arrays(spec: TableSpec):
+    """Rank 0: the table's mesh from the cache, or from gmsh (then cached).  The gmsh model is
+    removed before DOLFINx builds the mesh, so the two are never held at once."""
+    from fem.table import mesh_cache
+
+    gmsh = _gmsh()
+    # what else the mesh depends on: the mesher, and this module (the shapes' drawing, the options)
+    meshing = f"gmsh {gmsh.__version__}, {hashlib.sha256(Path(__file__).read_bytes()).hexdigest()}"
+    cached = mesh_cache.path_of(spec, meshing) if spec.file is None else None
+    if cached is not None:
+        arrays = mesh_cache.load(cached, spec, meshing)
+        if arrays is not None:
+            return arrays
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("table")
+    try:
+        try:
+            if spec.file is not None:
+                gmsh.merge(str(spec.file))
+                err = _check_msh(gmsh)
+                if err:
+                    raise SceneError(err)
+            else:
+                _gmsh_model(spec, gmsh)
+        except SceneError:
+            raise
+        except Exception as exc:                 # gmsh raises plain Exceptions with its log line
+            raise SceneError(f"table: gmsh could not build the mesh: {exc}") from exc
+        arrays = _gmsh_arrays(gmsh)
+    finally:
+        gmsh.model.remove()
+    if cached is not None:
+        mesh_cache.store(cached, spec, meshing, arrays)
+    return arrays
+
+
+def _gmsh_arrays(gmsh):
+    """The triangles of the 2-D physical groups and the edges of the 1-D ones, tagged with their group,
+    over gmsh's nodes renumbered from 0 (what dolfinx.io.gmshio.model_to_mesh extracts)."""
+    from fem.table.mesh_cache import MeshArrays
+
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    order = np.argsort(tags)
+    if not np.array_equal(tags[order], np.arange(1, len(tags) + 1)):
+        raise SceneError("table: gmsh's nodes are not numbered 1, 2, …, n; renumber the mesh")
+    x = np.ascontiguousarray(np.asarray(coords, dtype=np.float64).reshape(-1, 3)[order, :2])
+    cells, facets, values = [], [], []
+    for dim, group in gmsh.model.getPhysicalGroups():
+        if dim not in (1, 2):
+            continue
+        for entity in gmsh.model.getEntitiesForPhysicalGroup(dim, group):
+            types, _, nodes = gmsh.model.mesh.getElements(dim, entity)
+            for kind, nd in zip(types, nodes):
+                if dim == 2 and kind == 2:                       # 3-node triangles
+                    cells.append(np.asarray(nd, dtype=np.int64).reshape(-1, 3) - 1)
+                elif dim == 1 and kind == 1:                     # 2-node lines
+                    facets.append(np.asarray(nd, dtype=np.int64).reshape(-1, 2) - 1)
+                    values.append(np.full(len(nd) // 2, group, dtype=np.int32))
+                else:
+                    raise SceneError(f"table: the mesh holds gmsh elements of type {kind} in dimension {dim}; "
+                                     "fem tables are 3-node triangles with 2-node boundary edges")
+
+    def joined(parts, width, dtype):
+        return np.concatenate(parts) if parts else np.zeros((0, width) if width else 0, dtype=dtype)
+
+    return MeshArrays(x, joined(cells, 3, np.int64), joined(facets, 2, np.int64), joined(values, 0, np.int32))
 
 
 def _check_msh(gmsh) -> str | None:

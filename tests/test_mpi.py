@@ -89,6 +89,22 @@ direction = "cell"
 [output]
 times = ["t1", "t2"]
 """,
+    "seeded cone, interpolated: the drained set (drain times reduced by a minimum, its layer sent across)": """
+[model]
+exchange = "interpolated"
+xi_prime = 3.0
+theta_n = 0.5
+eta = 0.1
+[table]
+shape = "disc"
+size = [30.0]
+cell_size = 2.0
+[heap]
+h0 = "theta_max * delta"
+R0 = 3.0
+[output]
+times = [10.0, 20.0]
+""",
 }
 
 
@@ -128,3 +144,5 @@ def test_a_2d_table_on_two_ranks_equals_one(case, tmp_path):
     for side, q in s1["table"]["outflow"].items():
         assert abs(q - s2["table"]["outflow"][side]) <= 1e-12 * max(total, 1e-300)
     assert abs(s2["mass_balance"]) <= 1e-10 and s2["table"]["min_R"] >= 0.0
+    if "drained set" in case:
+        assert s1["table"]["drained_set"] and s2["table"]["drained_set"] and s2["table"]["drained_mass_moved"] > 0

@@ -143,10 +143,7 @@ class TableCheckpoint:
         h = table.scatter_vertices(d["h"] if d else None)
         R = np.zeros(surf.nR)
         R[surf.cells_R] = table.scatter_cell_rows(d["R"] if d else None)
-        stepper.resume(h, R, d["outflow"] if d else None, self.t, int(self.attrs["step"]),
-                       float(self.attrs["min_R"]))
-        stepper.stage_evaluations = int(self.attrs["stage_evaluations"])
-        if stepper.drained is not None:
+        if stepper.drained is not None:           # first: the drained vertices are frozen in the rates below
             if self.comm.bcast(bool(d) and len(d["drained"]) != 2, root=0):
                 raise SceneError(f"checkpoint {str(self.path)!r} holds no drained set; restart with the scene "
                                  "that wrote it")
@@ -154,6 +151,9 @@ class TableCheckpoint:
             flags = table.scatter_vertices(d["drained"]["drained"] if d else None)
             stepper.drained.restore(T, flags)
             stepper.drained_moved = float(self.attrs["drained_moved"]) if self.comm.rank == 0 else 0.0
+        stepper.resume(h, R, d["outflow"] if d else None, self.t, int(self.attrs["step"]),
+                       float(self.attrs["min_R"]))
+        stepper.stage_evaluations = int(self.attrs["stage_evaluations"])
         result.frames["h"] = [table.scatter_vertices(d["frames_h"][k] if d else None)
                               for k in range(len(self.frame_times))]
         result.frames["R"] = []

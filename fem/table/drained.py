@@ -32,6 +32,11 @@ itself: its limited reconstruction is 0 (its mean is the smallest of its neighbo
 limiter flattens it), its upstream neighbours are drained, and the exchange gives an empty
 triangle nothing.  The balance holds to round-off, and R ≥ 0.
 
+**The heap under it.**  A drained vertex has no exchange from then on (`TableScheme.freeze`):
+exactly, the heap does not change once the layer has gone (R ≡ 0 and E(0) = 0).  Without that, a
+drained vertex beside a triangle that the trailing edge crosses reads that triangle's layer and goes
+on eroding; on the seeded cone that doubled R's error against the radial reduction at t = 50-75.
+
 On several ranks, each triangle's candidate drain times of its corners are reduced by a minimum
 (exact), and each receiver adds what its neighbours send in its own facet order.
 """
@@ -221,6 +226,7 @@ class DrainedSet:
         flag.x.array[: s.nh] = drained_owned
         compat.scatter_forward(flag)
         self.drained[:] = flag.x.array > 0.5
+        s.freeze(self.drained)
 
     def update_times(self, t: float) -> None:
         """The Jacobi sweep of the drain times (from the loaded heap and its vertex gradients), and the
@@ -243,6 +249,7 @@ class DrainedSet:
             compat.ghost_reduce(self._not_top, "max")
         drain_times(cand, found, not_top, edge, self.T)
         self.drained |= self.T <= t
+        s.freeze(self.drained)
 
     def apply(self, t: float, h: np.ndarray, R: np.ndarray, outflow: np.ndarray) -> float:
         """After an accepted step at time t: the drain times, then the drained triangles' layers moved

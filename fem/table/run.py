@@ -69,6 +69,7 @@ class TableResult:
     outflow_q: list = field(default_factory=list)   # cumulative outflow per open side (rank 0)
     solve_at: list = field(default_factory=list)    # time-loop seconds to each output time of this run
     steps_at: list = field(default_factory=list)    # steps to each output time (of this run, after a restart)
+    drained_at: dict = field(default_factory=dict)  # output index -> the drained owned vertices then (this run)
 
 
 def _check_everywhere(comm, bad_local: bool, message: str) -> None:
@@ -179,6 +180,8 @@ class TableRun(RunProblem):
         h, R, _ = self.stepper.state
         self.result.frames["h"].append(h.copy())
         self.result.frames["R"].append(R.copy())
+        if self.drained is not None:
+            self.result.drained_at[len(self.result.frames["h"]) - 1] = self.drained.drained[: self.surf.nh].copy()
         if self.writer is not None:
             self.writer.write(t, h, R)
 

@@ -319,6 +319,7 @@ class TableScheme:
         mesh.topology.create_connectivity(1, 2)
         self.fixed = np.asarray(dfem.locate_dofs_topological(self.Vh, 1, open_facets.astype(np.int32)),
                                 dtype=np.int64)
+        # the vertices without exchange: the open edges (h = 0), and the drained set as it grows (`freeze`)
         self._fixed_mask = np.zeros(len(self.h.x.array), dtype=np.bool_)
         self._fixed_mask[self.fixed] = True
         w = ufl.TestFunction(self.Vh)
@@ -452,6 +453,11 @@ class TableScheme:
         self.rhs_R = compat.compile_form(self.rhs_R_form)
         self.outflow_forms = {t: compat.compile_form(Q(self.R_rec) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t))
                               for t in self.sides.open_tags}
+
+    def freeze(self, vertices: np.ndarray) -> None:
+        """No exchange at these vertices from now on (flags of the local vertices, ghosts included): the
+        heap under a drained layer does not change (fem.table.drained)."""
+        self._fixed_mask |= vertices
 
     # -- the right-hand side ----------------------------------------------------------------
     def load(self, h: np.ndarray, R: np.ndarray) -> None:

@@ -50,15 +50,34 @@ def test_the_drained_apex_is_exactly_empty(seeded):
             assert min(inside[2:]) >= 0.1, inside
 
 
+def test_the_heap_stays_frozen_where_the_layer_has_drained(seeded):
+    """Exactly, a drained vertex keeps its height (R ≡ 0 and E(0) = 0 there): h at the vertices drained by an
+    output time equals h there at every later output time, to the round-off of the SSP stages' convex
+    combinations (1e-13 of the heap's height; measured 1.4e-14 d; TableScheme.freeze). Without the freeze
+    the drained vertices beside the triangles the trailing edge crosses go on eroding, by up to 0.17 d."""
+    for (cell, dz), (sc, r, rc, frames) in seeded.items():
+        if not dz:
+            continue
+        hs = r.frames["h"]
+        top = float(np.max(hs[0]))
+        assert sorted(r.drained_at) == list(range(len(hs)))
+        for k, drained in r.drained_at.items():
+            assert k == 0 or drained.sum() > 10, (cell, k)
+            for later in hs[k + 1:]:
+                assert np.max(np.abs(later[drained] - hs[k][drained]), initial=0.0) <= 1e-13 * top, (cell, k)
+
+
 def test_the_cone_approaches_the_radial_reduction(seeded, reference):
     """Against the interpolated model's radial reduction: within 1% at t = 10 and 3% at t = 25 on 5 d cells,
-    closer on 2.5 d at every output time; the drained set makes the late frames closer."""
+    within 13% at t = 75 on 2.5 d, closer on 2.5 d at every output time; the drained set makes the late
+    frames closer."""
     errs = {}
     for key, (sc, r, rc, frames) in seeded.items():
         a = r.surface.areas_cell
         errs[key] = np.array([np.sum(a * np.abs(R - reference.at(k, rc))) / np.sum(a * reference.at(k, rc))
                               for k, R in enumerate(frames)])
     assert errs[(5.0, True)][0] <= 0.01 and errs[(5.0, True)][1] <= 0.03, errs
+    assert errs[(2.5, True)][3] <= 0.13, errs            # t = 75 (measured 12.1%; 23.4% with the heap not frozen)
     assert np.all(errs[(2.5, True)] < errs[(5.0, True)]), errs
     assert np.all(errs[(5.0, True)][2:] < errs[(5.0, False)][2:]), errs
 

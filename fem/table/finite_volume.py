@@ -275,9 +275,15 @@ class FiniteVolumeLayer:
         self.eps2 = (s.smodel.epsilon * s.smodel.theta_n) ** 2
         self.dep_rate = m.exchange.max_rate() * s.smodel.theta_n / s.d_deposit
         self.top_rate = 0.0
+        self._gradf = self._gdofs = None
         if mesh.comm.size > 1:
             self._gradf = compat.function(compat.space_on(mesh, "DG", 0, shape=(2,)), "layer_gradient")
             self._gdofs = np.ascontiguousarray(compat.cell_dofs(self._gradf.function_space)[:, 0], dtype=np.int64)
+            if np.array_equal(self._gdofs, np.arange(ncl)) and self._gradf.x.array.size == 2 * ncl:
+                # the cells are the dofs (DOLFINx numbers a DG-P0 space so): the gradients live in the
+                # Function itself and its scatter fills the ghosts' rows in place, with no copy
+                self.grad = self._gradf.x.array.reshape(-1, 2)
+                self._gdofs = None
 
     @staticmethod
     def _facet_geometry(X, cells, cs, ks):
@@ -295,7 +301,9 @@ class FiniteVolumeLayer:
     def gradients(self, R: np.ndarray) -> np.ndarray:
         """The limited gradients of every local triangle from the layer R (ghosts updated)."""
         limited_gradients(R, self.rdof, self.xc, self.nbr, self.fmid, self.owned, self.grad)
-        if self.surface.comm.size > 1:
+        if self._gradf is not None and self._gdofs is None:
+            compat.scatter_forward(self._gradf)
+        elif self._gradf is not None:
             g = self._gradf.x.array.reshape(-1, 2)
             g[self._gdofs[: self.owned]] = self.grad[: self.owned]
             compat.scatter_forward(self._gradf)

@@ -22,8 +22,9 @@ CONE = REPO / "runs" / "cone40.toml"
 # release's root: `./dev test-matrix` builds that root and runs it (FEM_CROSS_RELEASE=1)
 collect_ignore = [] if os.environ.get("FEM_CROSS_RELEASE") == "1" else ["cross_release"]
 
-# the tables' mesh cache (fem.table.mesh_cache) of this test session: one folder per test process,
-# inherited by the runs it starts, never the user's ~/.cache
+# the tables' mesh cache (fem.table.mesh_cache) of this test session: one folder, made by the first
+# process that loads this file and inherited by the xdist workers and the runs they start (its
+# writes are atomic), never the user's ~/.cache
 if "FEM_MESH_CACHE" not in os.environ:
     import atexit
     import shutil

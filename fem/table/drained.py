@@ -35,7 +35,7 @@ triangle nothing.  The balance holds to round-off, and R ≥ 0.
 **The heap under it.**  A drained vertex has no exchange from then on (`TableScheme.freeze`):
 exactly, the heap does not change once the layer has gone (R ≡ 0 and E(0) = 0).  Without that, a
 drained vertex beside a triangle that the trailing edge crosses reads that triangle's layer and goes
-on eroding; on the seeded cone that doubled R's error against the radial reduction at t = 50-75.
+on eroding; on the seeded cone that made R's error against the radial reduction 1.5–2× larger at t = 50–75.
 
 On several ranks, each triangle's candidate drain times of its corners are reduced by a minimum
 (exact), and each receiver adds what its neighbours send in its own facet order.

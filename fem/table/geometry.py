@@ -229,15 +229,21 @@ def build(spec: TableSpec, comm):
     _validate(spec)
     if spec.file is None:
         outline(spec)                              # every error of the shape before gmsh starts
-    arrays, err = MeshArrays.empty(), None
+    arrays, outcome, failure = MeshArrays.empty(), None, None
     if comm.rank == 0:
         try:
             arrays = _mesh_arrays(spec)
         except SceneError as exc:
-            err = str(exc)
-    err = comm.bcast(err, root=0)
-    if err:
-        raise SceneError(err)
+            outcome = ("bad input", str(exc))
+        except Exception as exc:                 # any other failure ends every rank, not rank 0 alone
+            failure = exc
+            outcome = ("failure", f"table: rank 0 could not build the mesh ({type(exc).__name__}: {exc})")
+    outcome = comm.bcast(outcome, root=0)
+    if failure is not None:
+        raise failure
+    if outcome is not None:
+        kind, message = outcome
+        raise SceneError(message) if kind == "bad input" else RuntimeError(message)
     mesh, facets = compat.triangle_mesh(comm, arrays.cells, arrays.x, arrays.facets, arrays.facet_values)
     del arrays
     _check_mesh(mesh, facets, comm)
@@ -250,8 +256,10 @@ def _mesh_arrays(spec: TableSpec):
     from fem.table import mesh_cache
 
     gmsh = _gmsh()
-    # what else the mesh depends on: the mesher, and this module (the shapes' drawing, the options)
-    meshing = f"gmsh {gmsh.__version__}, {hashlib.sha256(Path(__file__).read_bytes()).hexdigest()}"
+    # what else the mesh depends on: the mesher's release (not its API's version), and this module
+    # (the shapes' drawing, the options fem sets)
+    meshing = (f"gmsh {gmsh.option.getString('General.Version')}, "
+               f"{hashlib.sha256(Path(__file__).read_bytes()).hexdigest()}")
     cached = mesh_cache.path_of(spec, meshing) if spec.file is None else None
     if cached is not None:
         arrays = mesh_cache.load(cached, spec, meshing)

@@ -2,8 +2,9 @@
 
 gmsh meshes on one rank, and a table of 10⁶ triangles takes it most of a minute.  The mesh
 of a built-in shape depends only on the ``[table]`` keys that draw it (shape, size,
-vertices, angle, cell size, walls), on gmsh's version and on fem's meshing code
-(``fem/table/geometry.py``, by its hash), so rank 0 keeps the arrays that gmsh returned — vertex
+vertices, angle, cell size; not the walls: its sides are tagged by number), on gmsh's
+release and on fem's meshing code (``fem/table/geometry.py``, by its hash, with the gmsh
+options it sets), so rank 0 keeps the arrays that gmsh returned — vertex
 coordinates, triangles, tagged boundary edges, in gmsh's numbering — in one ``.npz``
 file named by a hash of those three.  The mesh is then built from the arrays in the same
 way whether they came from gmsh or from the cache, so a cached run equals a meshed one
@@ -13,7 +14,9 @@ Where: ``$FEM_MESH_CACHE``, else ``$XDG_CACHE_HOME/fem/meshes``, else
 ``~/.cache/fem/meshes``.  ``FEM_MESH_CACHE=off`` meshes every time.  A cache file that
 cannot be read (truncated, changed, from another key) is reported on the log and the
 table is meshed again; a folder that cannot be written is reported and the run goes on.
-A ``.msh`` table (``table.file``) is read by gmsh directly and never cached.
+A ``.msh`` table (``table.file``) is read by gmsh directly and never cached.  A gmsh option
+that other code changes in the same process before fem meshes (a script that drives gmsh
+itself) is not in the key: such a script sets ``FEM_MESH_CACHE=off``.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ import hashlib
 import json
 import logging
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,7 +65,7 @@ def key(spec, meshing: str) -> str:
     and `meshing`, the mesher's version and a hash of the code that drives it."""
     drawn = {"shape": spec.shape, "size": [float(s) for s in spec.size],
              "vertices": [[float(a), float(b)] for a, b in spec.vertices], "angle": float(spec.angle),
-             "cell_size": float(spec.cell_size), "walls": sorted(spec.walls)}
+             "cell_size": float(spec.cell_size)}
     return json.dumps({"format": FORMAT, "table": drawn, "meshing": meshing}, sort_keys=True)
 
 
@@ -83,6 +87,8 @@ def load(path: Path, spec, meshing: str) -> MeshArrays | None:
                 raise ValueError("it was written for another table")
             arrays = MeshArrays(data["x"], data["cells"], data["facets"], data["facet_values"])
         _check(arrays)
+    except MemoryError:
+        raise                      # meshing again would need more
     except Exception as exc:       # a truncated zip, a bad CRC, a missing array, a wrong shape
         log.warning("table: the mesh cache %s cannot be read (%s); meshing the table again", path, exc)
         return None
@@ -92,19 +98,18 @@ def load(path: Path, spec, meshing: str) -> MeshArrays | None:
 
 def store(path: Path, spec, meshing: str, arrays: MeshArrays) -> None:
     """Write `arrays` to `path` atomically (another run may read the same file meanwhile)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as f:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
             np.savez(f, key=np.array(key(spec, meshing)), x=arrays.x, cells=arrays.cells,
                      facets=arrays.facets, facet_values=arrays.facet_values)
         os.replace(tmp, path)
     except OSError as exc:
         log.warning("table: the mesh could not be cached in %s (%s); the run goes on", path.parent, exc)
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass                                 # never made: its folder is what failed
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         return
     log.info("table: mesh cached in %s", path)
 

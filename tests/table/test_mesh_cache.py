@@ -3,6 +3,11 @@ changed table is a miss; a cache that cannot be read or written is reported and 
 from __future__ import annotations
 
 import logging
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,13 +57,17 @@ def test_a_cached_table_equals_a_meshed_one_bit_for_bit(cache, monkeypatch, capl
     assert set(np.unique(cached["tag_values"])) == {1, 2, 3, 4, 5, 6}     # every side keeps its number
 
 
-def test_a_changed_table_is_a_miss(cache):
+def test_a_changed_table_is_a_miss_and_its_walls_are_not_in_the_key(cache):
     geometry.build(LSHAPE, MPI.COMM_WORLD)
     for other in (TableSpec(shape="lshape", size=(40.0,), cell_size=3.5, walls=("side2", "side5")),
-                  TableSpec(shape="lshape", size=(40.0,), cell_size=4.0, walls=("side2",)),
+                  TableSpec(shape="lshape", size=(44.0,), cell_size=4.0, walls=("side2", "side5")),
                   TableSpec(shape="lshape", size=(40.0,), cell_size=4.0, walls=("side2", "side5"), angle=10.0)):
         geometry.build(other, MPI.COMM_WORLD)
     assert len(list(cache.glob("*.npz"))) == 4
+    geometry.build(TableSpec(shape="lshape", size=(40.0,), cell_size=4.0), MPI.COMM_WORLD)   # sides by number
+    assert len(list(cache.glob("*.npz"))) == 4
+    assert mesh_cache.path_of(LSHAPE, "gmsh 4.8.4, abc") != mesh_cache.path_of(LSHAPE, "gmsh 4.8.5, abc")
+    assert mesh_cache.path_of(LSHAPE, "gmsh 4.8.4, abc") != mesh_cache.path_of(LSHAPE, "gmsh 4.8.4, abd")
 
 
 @pytest.mark.parametrize("damage", ["truncated", "another table's"])
@@ -90,3 +99,39 @@ def test_a_folder_that_cannot_be_written_is_reported_and_the_run_goes_on(tmp_pat
     assert "could not be cached" in caplog.text
     monkeypatch.setenv(mesh_cache.ENV, "off")
     _same(_mesh_data(LSHAPE), got)
+
+
+def _built(tmp_path: Path, way: str, ranks: int | None) -> dict:
+    """Each rank's mesh data from tests/helpers/table_mesh_check.py, built `way` in a process of its own."""
+    helper = Path(__file__).resolve().parents[1] / "helpers" / "table_mesh_check.py"
+    cmd = [sys.executable, str(helper), way, str(tmp_path / way)]
+    if ranks:
+        cmd = ["mpirun", "-n", str(ranks), "--oversubscribe", *cmd]
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return dict(np.load(tmp_path / f"{way}.npz"))
+
+
+def _same_as_model_to_mesh(tmp_path, ranks):
+    ours, theirs = _built(tmp_path, "fem", ranks), _built(tmp_path, "gmshio", ranks)
+    assert ours.keys() == theirs.keys() == {f"{n}_{k}" for n in ("lshape", "disc") for k in ("cells", "facets")}
+    for k in ours:
+        assert len(ours[k]) and np.array_equal(ours[k], theirs[k]), k
+
+
+@pytest.mark.slow
+def test_the_mesh_is_model_to_mesh_s_on_one_rank(tmp_path):
+    """fem builds the mesh from gmsh's arrays (compat.triangle_mesh); dolfinx.io.gmshio.model_to_mesh of the
+    same gmsh model gives the same triangles (their vertices' coordinates, in their order) and tagged facets,
+    bit for bit (an L-shape, a disc)."""
+    _same_as_model_to_mesh(tmp_path, None)
+
+
+@pytest.mark.slow
+@pytest.mark.mpi
+@pytest.mark.skipif(shutil.which("mpirun") is None, reason="no mpirun")
+def test_the_mesh_is_model_to_mesh_s_on_two_ranks(tmp_path):
+    """The same global mesh on two ranks (gathered in a canonical order: DOLFINx's partition itself varies
+    from run to run there)."""
+    _same_as_model_to_mesh(tmp_path, 2)

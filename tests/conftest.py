@@ -42,20 +42,106 @@ def cli_env() -> dict:
     return env
 
 
-def run_cli(*args, ranks: int | None = None, timeout: float = 900) -> subprocess.CompletedProcess:
+def run_cli(*args, ranks: int | None = None, timeout: float = 900, fresh: bool = False) -> subprocess.CompletedProcess:
     """`fem ARGS` as a user runs it, capturing its output.
 
     Serial calls run in this process (tests/helpers/in_process.py): a new interpreter costs 1.5-2 s of
     MPI_Init and DOLFINx import, and the suite makes about 150 of them.  `ranks` runs
-    `mpirun -n ranks python -m fem ARGS`.  Tests of the process itself (its exit under a signal,
+    `mpirun -n ranks python -m fem ARGS`; two ranks run in the session's 2-rank server (`TwoRanks`,
+    the same saving), unless `fresh`.  Tests of the process itself (its exit under a signal,
     kill -9, its environment) start their own subprocesses.
     """
     if not ranks:
         from in_process import run_fem
 
         return run_fem(*args, cwd=REPO)
+    if ranks == 2 and not fresh:
+        return _two_ranks().run([str(a) for a in args], cwd=REPO, env=cli_env(), timeout=timeout)
     cmd = ["mpirun", "-n", str(ranks), "--oversubscribe", sys.executable, "-m", "fem", *map(str, args)]
     return subprocess.run(cmd, cwd=REPO, env=cli_env(), capture_output=True, text=True, timeout=timeout)
+
+
+class TwoRanks:
+    """`mpirun -n 2 fem ARGS` through one long-lived 2-rank server (tests/helpers/mpi_server.py).
+
+    Started on the first call, stopped when the session ends; a job that kills it or outlives its
+    timeout ends it (the next call starts a new one).  The exit status is the first non-zero one of
+    the ranks' (as mpirun's), stdout and stderr are rank 0's followed by rank 1's.
+    """
+
+    def __init__(self):
+        self.proc = None
+        self.folder = None
+        self.n = 0
+
+    def start(self, env: dict) -> None:
+        import tempfile
+
+        self.folder = Path(tempfile.mkdtemp(prefix="fem-test-mpi-server-"))
+        self.n = 0
+        self.log = open(self.folder / "mpirun.log", "w+")
+        cmd = ["mpirun", "-n", "2", "--oversubscribe", sys.executable, str(REPO / "tests" / "helpers" / "mpi_server.py"),
+               str(self.folder), str(os.getpid())]
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=self.log, stderr=subprocess.STDOUT)
+
+    def stop(self) -> None:
+        if self.proc is None:
+            return
+        if self.proc.poll() is None:
+            self._write(self.folder / f"job-{self.n}.json", {"stop": True})
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+        import shutil
+
+        shutil.rmtree(self.folder, ignore_errors=True)
+        self.proc = None
+
+    @staticmethod
+    def _write(path: Path, payload: dict) -> None:
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(payload))
+        os.replace(tmp, path)
+
+    def run(self, argv: list[str], cwd: Path, env: dict, timeout: float) -> subprocess.CompletedProcess:
+        import time
+
+        if self.proc is None or self.proc.poll() is not None:
+            self.stop()
+            self.start(env)
+        n, self.n = self.n, self.n + 1
+        self._write(self.folder / f"job-{n}.json", {"argv": argv, "cwd": str(cwd), "env": env})
+        results = [self.folder / f"job-{n}.rank-{r}.json" for r in (0, 1)]
+        deadline = time.monotonic() + timeout
+        while not all(p.exists() for p in results):
+            if self.proc.poll() is not None:           # the job ended the server: mpirun's own verdict
+                self.log.seek(0)
+                code, text = self.proc.returncode or 1, self.log.read()
+                self.stop()
+                return subprocess.CompletedProcess(["mpirun", "-n", "2", "fem", *argv], code, "", text)
+            if time.monotonic() > deadline:
+                self.proc.kill()
+                self.stop()
+                raise subprocess.TimeoutExpired(["mpirun", "-n", "2", "fem", *argv], timeout)
+            time.sleep(0.002)
+        out = [json.loads(p.read_text()) for p in results]
+        code = next((o["code"] for o in out if o["code"]), 0)
+        return subprocess.CompletedProcess(["mpirun", "-n", "2", "fem", *argv], code,
+                                           "".join(o["stdout"] for o in out), "".join(o["stderr"] for o in out))
+
+
+_TWO_RANKS = TwoRanks()
+
+
+def _two_ranks() -> TwoRanks:
+    return _TWO_RANKS
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _TWO_RANKS.stop()
 
 
 def summary(folder: Path) -> dict:

@@ -162,10 +162,11 @@ def test_bad_petsc_option(tmp_path):
 @pytest.mark.mpi
 @pytest.mark.slow
 def test_bad_mesh_file_under_mpi_fails_cleanly(tmp_path):
-    """Rank 0 reads the mesh: its error must reach every rank (no deadlock, one line)."""
+    """Rank 0 reads the mesh: its error must reach every rank (no deadlock, one line), and
+    `mpirun -n 2 python -m fem` exits non-zero (a process of its own, not the tests' 2-rank server)."""
     (tmp_path / "corrupt.msh").write_text("$MeshFormat\nnot a mesh\n")
     path = write(tmp_path, scene_text(mesh='file = "corrupt.msh"'))
-    proc = run_cli("run", path, "--out", tmp_path / "o", "--quiet", ranks=2, timeout=120)
+    proc = run_cli("run", path, "--out", tmp_path / "o", "--quiet", ranks=2, timeout=120, fresh=True)
     assert proc.returncode != 0 and "cannot be read" in proc.stderr and "Traceback" not in proc.stderr
 
 

@@ -146,3 +146,48 @@ def test_a_2d_table_on_two_ranks_equals_one(case, tmp_path):
     assert abs(s2["mass_balance"]) <= 1e-10 and s2["table"]["min_R"] >= 0.0
     if "drained set" in case:
         assert s1["table"]["drained_set"] and s2["table"]["drained_set"] and s2["table"]["drained_mass_moved"] > 0
+
+
+@pytest.mark.slow
+def test_the_tests_two_rank_server_runs_as_a_fresh_mpirun(tmp_path, monkeypatch):
+    """The 2-rank runs of these tests go to one long-lived `mpirun -n 2` server (tests/conftest.py,
+    TwoRanks): after other jobs it gives what a new `mpirun -n 2 python -m fem` gives, the same
+    exit status, the same output lines (but the wall times), the same steps and fields (to round-off:
+    DOLFINx 0.5.2 may partition the same table differently from one run to the next), and an error
+    as one line from rank 0.  The job's environment reaches the server's ranks: without the mesh
+    cache both runs mesh the table and say so."""
+    import h5py
+
+    monkeypatch.setenv("FEM_MESH_CACHE", "off")
+
+    scene_file = tmp_path / "scene.toml"
+    scene_file.write_text(SURFACE_SCENES["cone, the finite volume (the default), vertex direction"])
+    runs = {}
+    for fresh in (False, True):
+        out = tmp_path / ("fresh" if fresh else "server")
+        runs[fresh] = (run_cli("run", scene_file, "--out", out, ranks=2, fresh=fresh), out)
+    def untimed(line: str) -> str:                 # a progress line ends with its elapsed time
+        return line.rsplit(" ", 2)[0] if line.startswith("progress") else line
+
+    lines = {fresh: [untimed(ln) for ln in proc.stdout.splitlines() + proc.stderr.splitlines()
+                     if ln.strip() and not ln.startswith(("wall time", "compilation", "outputs in"))]
+             for fresh, (proc, _) in runs.items()}
+    assert runs[False][0].returncode == runs[True][0].returncode == 0, runs[False][0].stderr + runs[True][0].stderr
+    assert lines[False] == lines[True]
+    (_, a_out), (_, b_out) = runs[False], runs[True]
+    assert summary(a_out)["steps"] == summary(b_out)["steps"] and summary(a_out)["ranks"] == 2
+    with h5py.File(a_out / "fields.h5") as a, h5py.File(b_out / "fields.h5") as b:
+        frames = sorted(k for k in a if k.startswith("frame"))
+        assert frames == sorted(k for k in b if k.startswith("frame")) and frames
+        for k in frames:
+            for name in ("h", "R"):
+                u, v = a[k][name][()], b[k][name][()]
+                assert np.max(np.abs(u - v)) <= 1e-12 * float(np.max(np.abs(u))), (k, name)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SURFACE_SCENES["cone, the finite volume (the default), vertex direction"].replace(
+        'shape = "disc"', 'shape = "hexagon"'))
+    errors = {}
+    for fresh in (False, True):
+        proc = run_cli("run", bad, "--out", tmp_path / f"bad{fresh}", ranks=2, fresh=fresh)
+        errors[fresh] = (proc.returncode, [ln for ln in proc.stderr.splitlines() if ln.startswith("fem: error:")])
+    assert errors[False] == errors[True] and errors[False][0] == 2 and len(errors[False][1]) == 1, errors

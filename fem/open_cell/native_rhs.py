@@ -7,7 +7,7 @@ with PETSc's signature
 
     PetscErrorCode rhs(TS ts, PetscReal t, Vec U, Vec F, void *ctx),
 
-registered with `TSSetRHSFunction` through ctypes.  It takes U's and F's arrays with
+registered with `TSSetRHSFunction` through ctypes (fem.core.native_ts).  It takes U's and F's arrays with
 `VecGetArrayRead`/`VecGetArray`, runs the fused stage on them and returns them; `ctx`
 is an int64 array of the addresses of the stage's packed arrays.  TS still drives the
 steps, and the post-step control (once per step) stays in Python.
@@ -22,49 +22,18 @@ import functools
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba.core import types
-from numba.extending import intrinsic
 
+from fem.core import native_ts
 from fem.open_cell import fused_stage as fused
 
-SIGNATURE = types.int32(types.int64, types.float64, types.int64, types.int64, types.int64)
+SIGNATURE = native_ts.SIGNATURE
 # the context: addresses and sizes of the fused stage's arrays, the PETSc Vec accessors,
 # two out-slots for array addresses, and the largest rate of R seen since the last read
 (_INTS, _NINTS, _FLOATS, _NFLOATS, _META, _WORK, _NWORK, _IWORK, _NU, _GET_READ, _RESTORE_READ,
  _GET, _RESTORE, _U_ARRAY, _F_ARRAY, _RATE, _SIZE) = range(17)
 
 
-@intrinsic
-def _call2(typingctx, function, a, b):
-    """int32 function(void *a, void *b) at an integer address."""
-    sig = types.int32(function, a, b)
-
-    def codegen(context, builder, signature, args):
-        byte_ptr = ir.IntType(8).as_pointer()
-        fnty = ir.FunctionType(ir.IntType(32), [byte_ptr, byte_ptr])
-        f = builder.inttoptr(args[0], fnty.as_pointer())
-        return builder.call(f, [builder.inttoptr(args[1], byte_ptr), builder.inttoptr(args[2], byte_ptr)])
-
-    return sig, codegen
-
-
-def _pointer_intrinsic(dtype):
-    @intrinsic
-    def pointer(typingctx, address):
-        sig = types.CPointer(dtype)(address)
-
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-        return sig, codegen
-
-    return pointer
-
-
-_f64 = _pointer_intrinsic(types.float64)
-_i32 = _pointer_intrinsic(types.int32)
-_i64 = _pointer_intrinsic(types.int64)
+_call2, _f64, _i32, _i64 = native_ts.call2, native_ts.f64, native_ts.i32, native_ts.i64
 
 
 @numba.njit(cache=True, inline="always")
@@ -115,19 +84,7 @@ def _callback(dofs_per_cell: int):
     return numba.cfunc(SIGNATURE, cache=True)(python)
 
 
-@functools.lru_cache(maxsize=None)
-def _petsc():
-    """libpetsc as loaded by petsc4py (found in this process's memory map)."""
-    from petsc4py import PETSc  # noqa: F401  (loads the library)
-
-    with open("/proc/self/maps") as fh:
-        paths = sorted({line.split()[-1] for line in fh if "/libpetsc" in line and ".so" in line.split()[-1]})
-    if not paths:
-        raise RuntimeError("fem.open_cell.native_rhs: libpetsc is not loaded in this process")
-    lib = ctypes.CDLL(paths[0])
-    lib.TSSetRHSFunction.argtypes = [ctypes.c_void_p] * 4
-    lib.TSSetRHSFunction.restype = ctypes.c_int
-    return lib
+_petsc = native_ts.petsc
 
 
 def set_ssp(ts, kind: str, stages: int) -> None:

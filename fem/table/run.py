@@ -212,6 +212,7 @@ class TableRun(RunProblem):
              "mass_initial": self.mass0, "mass_final": mass, "poured": poured_total,
              "outflow": {sides.names[t]: float(v) for t, v in zip(sides.open_tags, q)},
              "stage_evaluations": stepper.stage_evaluations,
+             "rhs": "native" if stepper.native is not None else "python",
              "drained_set": self.drained is not None,
              "drained_mass_moved": comm.allreduce(stepper.drained_moved),
              "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,

@@ -7,6 +7,7 @@ from mpi4py import MPI
 
 from fem.core import stepping
 from fem.core.errors import SolverError
+from fem.table import native_rhs
 
 
 class TableControl:
@@ -68,7 +69,7 @@ class TableStepper(stepping.Stepper):
         self.F = self.X.duplicate()
         self.ts.setType("ssp")
         self.triangles = self.comm.allreduce(surf.ncells)
-        self.stage_evaluations = 0
+        self._stage_evaluations = 0
         self._cached = None
         self.ts.setRHSFunction(self._rhs, self.F)
         self.control = TableControl(self)
@@ -82,7 +83,22 @@ class TableStepper(stepping.Stepper):
         if self.ssp <= 0:
             raise SolverError("the SSP method chosen by the PETSc options has no known SSP coefficient")
         self.min_R = self.comm.allreduce(float(np.min(R0[: self.nR], initial=0.0)), op=MPI.MIN)
+        self.native = None                      # TS calls the compiled stage itself (fem.table.native_rhs)
+        if native_rhs.eligible(surf):
+            self.native = native_rhs.NativeTableRHS(surf, self.ts, self.F, n, self.nq)
+            self._F_bound = self.F.duplicate()
         self.dt_next = self._dt_of_state()
+
+    @property
+    def stage_evaluations(self) -> int:
+        """The triangle-stage evaluations of the run (over every rank)."""
+        native = self.native.evaluations * self.triangles if getattr(self, "native", None) is not None else 0
+        return self._stage_evaluations + native
+
+    @stage_evaluations.setter
+    def stage_evaluations(self, value: int) -> None:
+        native = self.native.evaluations * self.triangles if getattr(self, "native", None) is not None else 0
+        self._stage_evaluations = int(value) - native
 
     def _dt_of_state(self) -> float:
         R = self.state[1]
@@ -106,11 +122,14 @@ class TableStepper(stepping.Stepper):
     def _evaluate(self, t, x, f) -> None:
         nh, nR = self.nh, self.nR
         self.surf.rates(t, x[:nh], x[nh:nh + nR], f[:nh], f[nh:nh + nR], f[nh + nR:])
-        self.stage_evaluations += self.triangles
+        self._stage_evaluations += self.triangles
 
     def rate_bound(self) -> float:
         """The forward-Euler bound of the current state (the finite volume; collective); its rates are
         kept for the next stage."""
+        if self.native is not None:
+            self.native.evaluate(self.t, self.X, self._F_bound)
+            return self.surf.fv_stable_dt()
         x = self.X.getArray(readonly=True).copy()
         f = np.empty_like(x)
         t = self.t

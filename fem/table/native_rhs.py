@@ -13,8 +13,8 @@ of the accepted state (`TableStepper.rate_bound`), and the next step's first sta
 and state, reuses them instead of evaluating them again.
 
 Used on one rank, for the finite volume with the corrected or the monotone (hopf-lax) Hamiltonian, the vertex
-direction and no source (`eligible`); every other case keeps the Python callback, and `summary.json`
-says which (`table.rhs`).
+direction and no source or one constant in time (`eligible`); every other case keeps the Python
+callback, and `summary.json` says which (`table.rhs`).
 """
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ _b1 = _array_helper("b", 1)
 
 @numba.njit(cache=True)
 def _stage(u, f, ctx, t):
-    """The stage of TableScheme.rates (one rank, the finite volume, the vertex direction, no source) on
+    """The stage of TableScheme.rates (one rank, the finite volume, the vertex direction, a steady source) on
     u = (h, R, outflow) into f, or the cached rates of the same time and state."""
     floats = numba.carray(native_ts.f64(ctx[C_FLOATS]), (N_FLOATS,))
     ints = numba.carray(native_ts.i64(ctx[C_INTS]), (N_INTS,))
@@ -102,7 +102,7 @@ def _stage(u, f, ctx, t):
                floats[F_THETA_N], ints[I_SATURATED] != 0, floats[F_V_UH], floats[F_XI_PRIME], floats[F_D_DEPOSIT],
                ints[I_UNIFORM] != 0, _f1(ctx, 15), _f1(ctx, 16), f[:nh], exch, _f2(ctx, 18), _f1(ctx, 19))
     source, cells_0, src = _f1(ctx, 20), _i1(ctx, 21), _f1(ctx, 22)
-    for c in range(src.shape[0]):                          # the exchange plus the (zero) source
+    for c in range(src.shape[0]):                          # the exchange plus the source
         src[c] = exch[c] + source[cells_0[c]]
     rdof, xc, grad = _i1(ctx, 23), _f2(ctx, 24), _f2(ctx, 27)
     owned = ints[I_OWNED]
@@ -144,9 +144,9 @@ def _callback():
 
 def eligible(surf) -> bool:
     """Whether the native stage computes this scheme's rates: one rank, the finite volume (compiled,
-    not DOLFINx's reference assembly), the vertex direction, not the fitted Hamiltonian, no source."""
+    not DOLFINx's reference assembly), the vertex direction, not the fitted Hamiltonian, no source or one constant in time (evaluated once)."""
     return (surf.comm.size == 1 and surf.fv is not None and surf.rhs_R is None and surf.continuous_direction
-            and not surf.fitted and surf.source is None)
+            and not surf.fitted and (surf.source is None or getattr(surf, "source_steady", False)))
 
 
 class NativeTableRHS:
@@ -156,6 +156,8 @@ class NativeTableRHS:
         if not eligible(surf):
             raise ValueError("NativeTableRHS: the scheme is not one the native stage computes (see eligible)")
         fv = surf.fv
+        if surf.source is not None:                        # constant in time: its values once, as a stage sets them
+            surf.f.x.array[surf.cells_0] = surf.source(0.0)
         ex = surf.smodel.model.exchange
         saturated = isinstance(ex, SaturatedExchange)
         arrays = {"X": surf.X, "cells_h": surf.cells_h, "cells_g": surf.cells_g, "h": surf.h.x.array,

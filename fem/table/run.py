@@ -133,6 +133,7 @@ class TableRun(RunProblem):
             _check_everywhere(comm, not np.all(np.isfinite(test)) or np.any(test < 0),
                               "heap.source must be finite and ≥ 0 (grains are poured, not taken)")
             surf.source = source
+            surf.source_steady = not _depends_on_t(sc.heap.source)
         finite_delta = np.where(np.isfinite(pts_v["delta"]), pts_v["delta"], 0.0)
         delta_max = comm.allreduce(float(np.max(finite_delta, initial=0.0)), op=MPI.MAX)
         self.events = sc.events(max(delta_max, 1e-12))
@@ -223,6 +224,15 @@ class TableRun(RunProblem):
 
         compat.write_xdmf_mesh_tags(str(folder_path / "table.xdmf"), self.mesh, self.tags)   # collective
         io.on_rank0(self.comm, f"the outputs in {folder_path}", _write_outputs, folder_path, self.result, self.surf)
+
+
+def _depends_on_t(expr) -> bool:
+    """Whether a field expression of the scene (a number or a string) uses the time t."""
+    import ast
+
+    if not isinstance(expr, str):
+        return False
+    return any(isinstance(node, ast.Name) and node.id == "t" for node in ast.walk(ast.parse(expr, mode="eval")))
 
 
 def _points(P, delta_of) -> dict:

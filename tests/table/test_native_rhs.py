@@ -28,7 +28,8 @@ def _fields(out):
     (CONE, ["--set", "table.cell_size=2.0"]),                                       # the open rim
     (SEEDED, ["--set", "table.cell_size=10", "--set", "output.times=[10.0, 40.0]"]),  # interpolated, the drained set
     (STRIP, ["--set", "table.cell_size=2.5", "--set", 'scheme.hamiltonian="hopf-lax"']),
-], ids=["strip", "cone", "seeded cone, drained set", "the monotone Hopf-Lax Hamiltonian"])
+    ("runs/rain_lshape.toml", ["--set", "table.cell_size=20", "--set", "output.times=[50.0, 200.0]"]),
+], ids=["strip", "cone", "seeded cone, drained set", "the monotone Hopf-Lax Hamiltonian", "rain on the L-shape"])
 def test_native_run_equals_the_python_callback_bitwise(scene, extra, tmp_path, monkeypatch):
     """The same steps, triangle-stage evaluations (the step bound's rates reused by the next stage in
     both), outflow and fields, bit for bit."""
@@ -89,7 +90,7 @@ def test_native_stage_equals_the_python_rates_at_any_state():
     (["--set", 'scheme.direction="cell"'], "cell direction"),
     (["--set", 'scheme.layer="dg"'], "DG layer"),
     (["--set", 'scheme.assembler="dolfinx"'], "DOLFINx's assembly"),
-    (["--set", 'heap.source="0.01"'], "a source"),
+    (["--set", 'heap.source="0.01 * min(1, t)"'], "a source that varies in time"),
 ])
 def test_other_schemes_keep_the_python_callback(extra, why, tmp_path):
     proc = run_cli("run", STRIP, "--set", "table.cell_size=5", "--set", 'output.times=["t1"]', *extra, "--quiet",

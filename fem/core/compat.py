@@ -568,3 +568,10 @@ def interpolate_expression(f, expr) -> None:
     ip = ip() if callable(ip) else ip
     with jit():
         f.interpolate(_fem.Expression(expr, ip))
+
+
+def trapezoid(y, x) -> float:
+    """∫ y dx by the trapezoidal rule: numpy.trapezoid (numpy 2, Debian 13; numpy.trapz is deprecated
+    there) or numpy.trapz (numpy 1.24, Debian 12)."""
+    rule = getattr(np, "trapezoid", None) or np.trapz
+    return float(rule(y, x))

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from fem.core import scene_file
+from fem.core import compat, scene_file
 from fem.core.errors import SceneError, SolverError
 from fem.core.run_template import Progress, RunProblem, execute, summary_of_run
 from fem.table import checkpoint as ckpt_mod
@@ -247,4 +247,4 @@ def _poured(surf, result) -> float:
     if rates[0] == rates[1]:
         return rates[0] * (t[-1] - t[0])
     vals = np.array([surf.total(surf.source(tt)) for tt in t])
-    return float(np.trapz(vals, t) if hasattr(np, "trapz") else np.trapezoid(vals, t))
+    return compat.trapezoid(vals, t)

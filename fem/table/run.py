@@ -3,6 +3,7 @@
 checkpoint (fem.table.output, fem.table.checkpoint)."""
 from __future__ import annotations
 
+import ast
 import logging
 import time
 from dataclasses import dataclass, field
@@ -228,8 +229,6 @@ class TableRun(RunProblem):
 
 def _depends_on_t(expr) -> bool:
     """Whether a field expression of the scene (a number or a string) uses the time t."""
-    import ast
-
     if not isinstance(expr, str):
         return False
     return any(isinstance(node, ast.Name) and node.id == "t" for node in ast.walk(ast.parse(expr, mode="eval")))

@@ -52,7 +52,9 @@ class TableStepper(stepping.Stepper):
 
     The finite volume's step comes from the rates of the accepted state (each triangle's bound,
     fem.table.finite_volume); that evaluation is kept, and the next step's first stage, at the same
-    state, reuses it.  `stage_evaluations` counts the triangle-stage evaluations (over every rank)."""
+    state, reuses it.  `stage_evaluations` counts the triangle-stage evaluations (over every rank).
+    On one rank the default scheme's stages are TS's compiled C callback (fem.table.native_rhs), which
+    keeps that reuse itself; `native` is None where the Python callback `_rhs` runs them."""
 
     def __init__(self, surf, h0, R0, step_fraction: float, progress=None, stop_flag=None, records=(), drained=None):
         from petsc4py import PETSc
@@ -70,6 +72,7 @@ class TableStepper(stepping.Stepper):
         self.ts.setType("ssp")
         self.triangles = self.comm.allreduce(surf.ncells)
         self._stage_evaluations = 0
+        self.native = None                      # TS calls the compiled stage itself (fem.table.native_rhs)
         self._cached = None
         self.ts.setRHSFunction(self._rhs, self.F)
         self.control = TableControl(self)
@@ -83,7 +86,6 @@ class TableStepper(stepping.Stepper):
         if self.ssp <= 0:
             raise SolverError("the SSP method chosen by the PETSc options has no known SSP coefficient")
         self.min_R = self.comm.allreduce(float(np.min(R0[: self.nR], initial=0.0)), op=MPI.MIN)
-        self.native = None                      # TS calls the compiled stage itself (fem.table.native_rhs)
         if native_rhs.eligible(surf):
             self.native = native_rhs.NativeTableRHS(surf, self.ts, self.F, n, self.nq)
             self._F_bound = self.F.duplicate()
@@ -92,12 +94,12 @@ class TableStepper(stepping.Stepper):
     @property
     def stage_evaluations(self) -> int:
         """The triangle-stage evaluations of the run (over every rank)."""
-        native = self.native.evaluations * self.triangles if getattr(self, "native", None) is not None else 0
+        native = self.native.evaluations * self.triangles if self.native is not None else 0
         return self._stage_evaluations + native
 
     @stage_evaluations.setter
     def stage_evaluations(self, value: int) -> None:
-        native = self.native.evaluations * self.triangles if getattr(self, "native", None) is not None else 0
+        native = self.native.evaluations * self.triangles if self.native is not None else 0
         self._stage_evaluations = int(value) - native
 
     def _dt_of_state(self) -> float:

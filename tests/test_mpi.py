@@ -169,9 +169,12 @@ def test_the_tests_two_rank_server_runs_as_a_fresh_mpirun(tmp_path, monkeypatch)
     def untimed(line: str) -> str:                 # a progress line ends with its elapsed time
         return line.rsplit(" ", 2)[0] if line.startswith("progress") else line
 
-    lines = {fresh: [untimed(ln) for ln in proc.stdout.splitlines() + proc.stderr.splitlines()
-                     if ln.strip() and not ln.startswith(("wall time", "compilation", "outputs in"))]
-             for fresh, (proc, _) in runs.items()}
+    def fems(proc) -> list[str]:                    # fem's lines, not mpirun's own (OpenMPI may warn on stderr)
+        err = [ln for ln in proc.stderr.splitlines() if ln.startswith(("INFO ", "WARNING ", "ERROR ", "fem:", "progress"))]
+        return [untimed(ln) for ln in proc.stdout.splitlines() + err
+                if ln.strip() and not ln.startswith(("wall time", "compilation", "outputs in"))]
+
+    lines = {fresh: fems(proc) for fresh, (proc, _) in runs.items()}
     assert runs[False][0].returncode == runs[True][0].returncode == 0, runs[False][0].stderr + runs[True][0].stderr
     assert lines[False] == lines[True]
     (_, a_out), (_, b_out) = runs[False], runs[True]

@@ -12,8 +12,8 @@ The callback also keeps the stepper's cache: the step bound of the finite volume
 of the accepted state (`TableStepper.rate_bound`), and the next step's first stage, at the same time
 and state, reuses them instead of evaluating them again.
 
-Used on one rank, for the finite volume with the corrected or the monotone (hopf-lax) Hamiltonian, the vertex
-direction and no source or one constant in time (`eligible`); every other case keeps the Python
+Used on one rank, for the finite volume with any of the three Hamiltonians (corrected, hopf-lax, fitted), the
+vertex direction and no source or one constant in time (`eligible`); every other case keeps the Python
 callback, and `summary.json` says which (`table.rhs`).
 """
 from __future__ import annotations
@@ -24,8 +24,11 @@ import numba
 import numpy as np
 
 from fem.core import native_ts
+from fem.table import fitted as fitted_h
 from fem.table.finite_volume import layer_rates, limited_gradients
-from fem.table.scheme import SaturatedExchange, heap_stage
+from fem.table.fitted import add_dissipation, apply_fits, blend_gradients, heap_cells_fitted
+from fem.table.scheme import SaturatedExchange, heap_stage, heap_vertices_and_cells
+from fem.table.vertex_kernels import vertex_gradient_sums
 
 # the arrays of a stage, in the order of their slots: (name, kind, ndim); kind f = float64, i = int64, b = bool
 ARRAYS = (("X", "f", 2), ("cells_h", "i", 2), ("cells_g", "i", 2), ("h", "f", 1), ("g", "f", 2),
@@ -36,13 +39,17 @@ ARRAYS = (("X", "f", 2), ("cells_h", "i", 2), ("cells_g", "i", 2), ("h", "f", 1)
           ("fmid", "f", 3), ("grad", "f", 2), ("law", "f", 1), ("fcell", "i", 2), ("fvert", "i", 2),
           ("fnormal", "f", 2), ("flength", "f", 1), ("fmid_f", "f", 2), ("ecell", "i", 1), ("evert", "i", 2),
           ("enormal", "f", 2), ("elength", "f", 1), ("emid", "f", 2), ("eside", "i", 1), ("inv_area", "f", 1),
-          ("outflow", "f", 1), ("rate", "f", 1), ("cache_x", "f", 1), ("cache_f", "f", 1))
+          ("outflow", "f", 1), ("rate", "f", 1), ("cache_x", "f", 1), ("cache_f", "f", 1),
+          # the fitted Hamiltonian's (fem.table.fitted; empty with the others)
+          ("ptr", "i", 1), ("idx", "i", 1), ("C", "f", 2), ("fit", "f", 2), ("ell", "f", 1), ("on_edge", "b", 1),
+          ("fg", "f", 2), ("trust", "f", 1), ("kappa", "f", 1), ("limited", "f", 1))
 SLOT = {name: k for k, (name, _, _) in enumerate(ARRAYS)}
 DTYPES = {"f": np.float64, "i": np.int64, "b": np.bool_}
 # the floats and the integers of a stage
-(F_THETA_N, F_V_UH, F_XI_PRIME, F_D_DEPOSIT, F_EPS2, F_DEP_RATE, F_CACHE_T, F_TOP_RATE, N_FLOATS) = range(9)
+(F_THETA_N, F_V_UH, F_XI_PRIME, F_D_DEPOSIT, F_EPS2, F_DEP_RATE, F_CACHE_T, F_TOP_RATE, F_TAU, F_NOISE, F_ALPHA,
+ N_FLOATS) = range(12)
 (I_CORRECTED, I_CONTINUOUS, I_SATURATED, I_UNIFORM, I_POSITIVE, I_NH, I_NR, I_NQ, I_OWNED, I_EVALUATIONS,
- I_CACHED, N_INTS) = range(12)
+ I_CACHED, I_FITTED, N_INTS) = range(13)
 # the context: the Vec accessors, two out-slots for U's and F's arrays, the floats, the integers, then
 # four entries (address and three extents) per array
 (C_GET_READ, C_RESTORE_READ, C_GET, C_RESTORE, C_U_ARRAY, C_F_ARRAY, C_FLOATS, C_INTS, C_ARRAYS) = range(9)
@@ -97,10 +104,30 @@ def _stage(u, f, ctx, t):
     X, cells_h, cells_g, g, weight_g = _f2(ctx, 0), _i2(ctx, 1), _i2(ctx, 2), _f2(ctx, 4), _f2(ctx, 5)
     node, areas, cells_R = _i1(ctx, 6), _f1(ctx, 7), _i2(ctx, 8)
     exch = _f1(ctx, 17)
-    heap_stage(X, cells_h, cells_g, h, g, weight_g, node, ints[I_CORRECTED] != 0, ints[I_CONTINUOUS] != 0, areas,
-               cells_R, R, _f1(ctx, 10), _f1(ctx, 11), _f1(ctx, 12), _f1(ctx, 13), _b1(ctx, 14),
-               floats[F_THETA_N], ints[I_SATURATED] != 0, floats[F_V_UH], floats[F_XI_PRIME], floats[F_D_DEPOSIT],
-               ints[I_UNIFORM] != 0, _f1(ctx, 15), _f1(ctx, 16), f[:nh], exch, _f2(ctx, 18), _f1(ctx, 19))
+    if ints[I_FITTED]:                                     # TableScheme._fitted_exchange
+        vertex_gradient_sums(X, cells_h, cells_g, areas, h, g)    # update_direction
+        for r in range(g.shape[0]):
+            if weight_g[r, 0] > 0:
+                g[r, 0] /= weight_g[r, 0]
+                g[r, 1] /= weight_g[r, 0]
+        fit, ell, fg, trust, kappa, limited = _f2(ctx, 48), _f1(ctx, 49), _f2(ctx, 51), _f1(ctx, 52), _f1(ctx, 53), \
+            _f1(ctx, 54)
+        apply_fits(h, _i1(ctx, 45), _i1(ctx, 46), _f2(ctx, 47), fit)
+        blend_gradients(h, fit, ell, g, node, _b1(ctx, 50), floats[F_THETA_N], floats[F_TAU], floats[F_NOISE], fg,
+                        trust, kappa)
+        H, layer, Rcell = _f1(ctx, 10), _f1(ctx, 11), _f1(ctx, 12)
+        heap_cells_fitted(X, cells_h, h, fg, kappa, areas, cells_R, R, H, layer, Rcell, _f2(ctx, 18), _f1(ctx, 19),
+                          limited)
+        add_dissipation(h, fit, ell, trust, limited, floats[F_ALPHA], H)
+        heap_vertices_and_cells(H, layer, _f1(ctx, 13), _b1(ctx, 14), floats[F_THETA_N], ints[I_SATURATED] != 0,
+                                floats[F_V_UH], floats[F_XI_PRIME], floats[F_D_DEPOSIT], cells_h, Rcell,
+                                ints[I_UNIFORM] != 0, _f1(ctx, 15), _f1(ctx, 16), f[:nh], exch)
+    else:
+        heap_stage(X, cells_h, cells_g, h, g, weight_g, node, ints[I_CORRECTED] != 0, ints[I_CONTINUOUS] != 0,
+                   areas, cells_R, R, _f1(ctx, 10), _f1(ctx, 11), _f1(ctx, 12), _f1(ctx, 13), _b1(ctx, 14),
+                   floats[F_THETA_N], ints[I_SATURATED] != 0, floats[F_V_UH], floats[F_XI_PRIME],
+                   floats[F_D_DEPOSIT], ints[I_UNIFORM] != 0, _f1(ctx, 15), _f1(ctx, 16), f[:nh], exch, _f2(ctx, 18),
+                   _f1(ctx, 19))
     source, cells_0, src = _f1(ctx, 20), _i1(ctx, 21), _f1(ctx, 22)
     for c in range(src.shape[0]):                          # the exchange plus the source
         src[c] = exch[c] + source[cells_0[c]]
@@ -144,9 +171,10 @@ def _callback():
 
 def eligible(surf) -> bool:
     """Whether the native stage computes this scheme's rates: one rank, the finite volume (compiled,
-    not DOLFINx's reference assembly), the vertex direction, not the fitted Hamiltonian, no source or one constant in time (evaluated once)."""
+    not DOLFINx's reference assembly), the vertex direction, no source or one constant in time (evaluated
+    once)."""
     return (surf.comm.size == 1 and surf.fv is not None and surf.rhs_R is None and surf.continuous_direction
-            and not surf.fitted and (surf.source is None or getattr(surf, "source_steady", False)))
+            and (surf.source is None or getattr(surf, "source_steady", False)))
 
 
 class NativeTableRHS:
@@ -172,6 +200,14 @@ class NativeTableRHS:
                   "evert": fv.evert, "enormal": fv.enormal, "elength": fv.elength, "emid": fv.emid,
                   "eside": fv.eside, "inv_area": fv.inv_area, "outflow": fv.outflow, "rate": fv.rate,
                   "cache_x": np.zeros(n_state), "cache_f": np.zeros(n_state)}
+        empty = {"i": (np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=np.int64)),
+                 "f": (np.zeros(0), np.zeros((0, 0))), "b": (np.zeros(0, dtype=np.bool_), None)}
+        fits = surf.fits if surf.fitted else None
+        for name, kind, ndim in ARRAYS[SLOT["ptr"]:]:
+            arrays[name] = empty[kind][ndim - 1] if fits is None else {
+                "ptr": fits.ptr, "idx": fits.idx, "C": fits.C, "fit": fits.fit, "ell": fits.ell,
+                "on_edge": fits.on_edge, "fg": fits.g, "trust": fits.trust, "kappa": fits.kappa,
+                "limited": surf._limitedf.x.array}[name]
         if len(surf.h.x.array) != surf.nh or len(surf.R.x.array) != surf.nR or len(fv.outflow) < nq:
             raise ValueError("NativeTableRHS: one rank's Functions have no ghosts")
         self.arrays = arrays                               # keeps them alive: the context holds their addresses
@@ -187,9 +223,13 @@ class NativeTableRHS:
         self.floats = np.zeros(N_FLOATS)
         self.floats[[F_THETA_N, F_V_UH, F_XI_PRIME, F_D_DEPOSIT, F_EPS2, F_DEP_RATE]] = (
             surf.smodel.theta_n, ex.v_uh, 0.0 if saturated else ex.xi_prime, surf.d_deposit, fv.eps2, fv.dep_rate)
+        if fits is not None:
+            self.floats[[F_TAU, F_NOISE, F_ALPHA]] = (fitted_h.AGREEMENT_TOLERANCE, fitted_h.RESIDUAL_TOLERANCE,
+                                                      fits.alpha)
         self.ints = np.zeros(N_INTS, dtype=np.int64)
-        self.ints[[I_CORRECTED, I_CONTINUOUS, I_SATURATED, I_UNIFORM, I_POSITIVE, I_NH, I_NR, I_NQ, I_OWNED]] = (
-            surf.corrected, True, saturated, surf._uniform_erosion, fv.positive, surf.nh, surf.nR, nq, fv.owned)
+        self.ints[[I_CORRECTED, I_CONTINUOUS, I_SATURATED, I_UNIFORM, I_POSITIVE, I_NH, I_NR, I_NQ, I_OWNED,
+                   I_FITTED]] = (surf.corrected, True, saturated, surf._uniform_erosion, fv.positive, surf.nh,
+                                 surf.nR, nq, fv.owned, fits is not None)
         self.ctx[C_FLOATS], self.ctx[C_INTS] = self.floats.ctypes.data, self.ints.ctypes.data
         self.ctx[[C_GET_READ, C_RESTORE_READ, C_GET, C_RESTORE]] = native_ts.accessor_addresses()
         self.fv = fv

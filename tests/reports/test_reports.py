@@ -134,12 +134,12 @@ def test_the_fitted_stage_benchmark_times_both_hamiltonians():
     assert all(r["ns_per_triangle"] > 0 and r["setup_s"] > 0 for r in rows) and rows[0]["triangles"] > 1000
 
 
-def test_the_native_stage_benchmark_runs_both_callbacks_side_by_side(tmp_path):
+def test_the_native_stage_benchmark_runs_both_callbacks_side_by_side():
     """benchmarks/table_native_rhs.py: a row per case with both callbacks timed, the native one used
     and bitwise the Python one's fields (it stops otherwise)."""
     spec = importlib.util.spec_from_file_location("table_native_rhs", REPO / "benchmarks" / "table_native_rhs.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    row = bench.measure("strip30", 4.76, 1, tmp_path)
+    row = bench.measure("strip30", 4.76, "fitted", 1)
     assert row["native_s"] > 0 and row["python_s"] > 0 and row["steps"] > 10 and row["triangles"] > 100
     assert row["min"] <= row["native_over_python"] <= row["max"]

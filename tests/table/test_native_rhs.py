@@ -29,7 +29,10 @@ def _fields(out):
     (SEEDED, ["--set", "table.cell_size=10", "--set", "output.times=[10.0, 40.0]"]),  # interpolated, the drained set
     (STRIP, ["--set", "table.cell_size=2.5", "--set", 'scheme.hamiltonian="hopf-lax"']),
     ("runs/rain_lshape.toml", ["--set", "table.cell_size=20", "--set", "output.times=[50.0, 200.0]"]),
-], ids=["strip", "cone", "seeded cone, drained set", "the monotone Hopf-Lax Hamiltonian", "rain on the L-shape"])
+    (CONE, ["--set", "table.cell_size=2.0", "--set", 'scheme.hamiltonian="fitted"']),
+    (STRIP, ["--set", "table.cell_size=2.5", "--set", 'scheme.hamiltonian="fitted"']),
+], ids=["strip", "cone", "seeded cone, drained set", "the monotone Hopf-Lax Hamiltonian", "rain on the L-shape",
+        "cone, the fitted Hamiltonian", "strip, the fitted Hamiltonian"])
 def test_native_run_equals_the_python_callback_bitwise(scene, extra, tmp_path, monkeypatch):
     """The same steps, triangle-stage evaluations (the step bound's rates reused by the next stage in
     both), outflow and fields, bit for bit."""
@@ -53,13 +56,14 @@ def test_native_run_equals_the_python_callback_bitwise(scene, extra, tmp_path, m
         assert np.array_equal(fa[key], fb[key]), key
 
 
-def test_native_stage_equals_the_python_rates_at_any_state():
+@pytest.mark.parametrize("hamiltonian", ["corrected", "fitted"])
+def test_native_stage_equals_the_python_rates_at_any_state(hamiltonian):
     """One evaluation at a perturbed state (R with zeros and a thin layer, h off the cone) against
     TableScheme.rates: dh/dt, dR/dt and the outflow bitwise, and the step bound's rate too; the next
     stage at the same time and state takes the kept rates, another one evaluates."""
     from fem.table import run as table_run, scene as table_scene, stepper as table_stepper
 
-    sc = table_scene.load(CONE, ["table.cell_size=3.0", 'output.times=["t1"]'])
+    sc = table_scene.load(CONE, ["table.cell_size=3.0", 'output.times=["t1"]', f'scheme.hamiltonian="{hamiltonian}"'])
     res = table_run.run(sc)
     surf = res.surface
     rng = np.random.default_rng(3)
@@ -86,7 +90,6 @@ def test_native_stage_equals_the_python_rates_at_any_state():
 
 
 @pytest.mark.parametrize("extra, why", [
-    (["--set", 'scheme.hamiltonian="fitted"'], "fitted"),
     (["--set", 'scheme.direction="cell"'], "cell direction"),
     (["--set", 'scheme.layer="dg"'], "DG layer"),
     (["--set", 'scheme.assembler="dolfinx"'], "DOLFINx's assembly"),

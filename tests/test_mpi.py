@@ -152,8 +152,9 @@ def test_a_2d_table_on_two_ranks_equals_one(case, tmp_path):
 def test_the_tests_two_rank_server_runs_as_a_fresh_mpirun(tmp_path, monkeypatch):
     """The 2-rank runs of these tests go to one long-lived `mpirun -n 2` server (tests/conftest.py,
     TwoRanks): after other jobs it gives what a new `mpirun -n 2 python -m fem` gives, the same
-    exit status, the same output lines (but the wall times), the same steps and fields (to round-off:
-    DOLFINx 0.5.2 may partition the same table differently from one run to the next), and an error
+    exit status, the same output lines (but the wall times), the same steps, and the printed numbers
+    and the fields to round-off (DOLFINx 0.5.2 may partition the same table differently from one run
+    to the next), and an error
     as one line from rank 0.  The job's environment reaches the server's ranks: without the mesh
     cache both runs mesh the table and say so."""
     import h5py
@@ -174,9 +175,23 @@ def test_the_tests_two_rank_server_runs_as_a_fresh_mpirun(tmp_path, monkeypatch)
         return [untimed(ln) for ln in proc.stdout.splitlines() + err
                 if ln.strip() and not ln.startswith(("wall time", "compilation", "outputs in"))]
 
+    def same(a: str, b: str) -> bool:              # numbers to round-off (the partition may differ)
+        ta, tb = a.split(), b.split()
+        if len(ta) != len(tb):
+            return False
+        for x, y in zip(ta, tb):
+            if x != y:
+                try:
+                    fx, fy = float(x), float(y)
+                except ValueError:
+                    return False
+                if abs(fx - fy) > 1e-9 * max(abs(fx), abs(fy)) + 1e-12:
+                    return False
+        return True
+
     lines = {fresh: fems(proc) for fresh, (proc, _) in runs.items()}
     assert runs[False][0].returncode == runs[True][0].returncode == 0, runs[False][0].stderr + runs[True][0].stderr
-    assert lines[False] == lines[True]
+    assert len(lines[False]) == len(lines[True]) and all(map(same, lines[False], lines[True])), lines
     (_, a_out), (_, b_out) = runs[False], runs[True]
     assert summary(a_out)["steps"] == summary(b_out)["steps"] and summary(a_out)["ranks"] == 2
     with h5py.File(a_out / "fields.h5") as a, h5py.File(b_out / "fields.h5") as b:

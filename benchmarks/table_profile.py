@@ -96,7 +96,7 @@ def parts(surf, h, R, dh, dR, outflow) -> dict:
         b = compat.assemble_vector_array(surf.rhs_R)[: surf.nR].copy()
         out["transport"] = lambda: compat.assemble_vector_array(surf.rhs_R)
         out["inverse mass"] = lambda: surf.inverse_mass(b, dR)
-        out["outflow"] = lambda: [compat.assemble_scalar(f) for f in surf.outflow_forms.values()]
+        out["outflow"] = lambda: [surf.outflow_of(t) for t in surf.outflow_forms]
     if surf.degree == 1:
         work = R.copy()
         out["limiter"] = lambda: surf.limit(work)

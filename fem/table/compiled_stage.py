@@ -13,8 +13,11 @@ numba loop, as `fem.open_cell.fused_stage` does on the interval:
 
 1. every interior facet that touches an owned triangle is tabulated once, both sides ("+" the
    first cell of the facet, "−" the second, as DOLFINx orders them), into a buffer;
-2. every open-side facet of an owned triangle is tabulated into the same buffer, with the outflow
-   functional Q(R) max(s·n, 0) of its side;
+2. every open-side facet of an owned triangle is tabulated into the same buffer; the sum of its
+   entries is minus the outflow through it (Σ w = 1 on a triangle), so the outflow of each side is
+   the form's own boundary term at the form's own quadrature, and the mass balance is exact to
+   round-off (a separate functional Q(R) max(s·n, 0) ds, whose estimated quadrature degree is one
+   less, left 2·10⁻⁸ of the poured mass unbalanced on DG-P1);
 3. each owned triangle T then adds its cell integral and the parts of its three facets in its
    local facet order, and applies its inverse mass block: dR_T = M_T⁻¹ b_T.
 
@@ -72,14 +75,14 @@ def _pack_pair(values, index, offsets, cp, cm, w2):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _transport_stage(values, dR, outflow, consts, cell_kernel, interior_kernel, exterior_kernels, outflow_kernels,
-                     m, p1_mass, index, offsets, out_index, out_offsets, coords, interior_cells, interior_local,
+def _transport_stage(values, dR, outflow, consts, cell_kernel, interior_kernel, exterior_kernels,
+                     m, p1_mass, index, offsets, coords, interior_cells, interior_local,
                      interior_perm, exterior_cell, exterior_local, exterior_perm, exterior_side, slots, inv_area, dofs,
-                     buffer, w, w2, wo, c2, A, local, perm):
+                     buffer, w, w2, c2, A, local, perm):
     """dR ← M⁻¹ b on the owned triangles (module doc), outflow[k] += the outflow of open side k on
     this rank's triangles; `values` holds every coefficient's local values (ghosts too)."""
     g = coords.shape[1]
-    pw, pw2, pwo, pc2, pA = _address(w), _address(w2), _address(wo), _address(c2), _address(A)
+    pw, pw2, pc2, pA = _address(w), _address(w2), _address(c2), _address(A)
     pconsts, pcoords, plocal, pperm = _address(consts), _address(coords), _address(local), _address(perm)
     pbuffer = _address(buffer)
     ni = interior_cells.shape[0]
@@ -104,10 +107,10 @@ def _transport_stage(values, dR, outflow, consts, cell_kernel, interior_kernel, 
             buffer[row * m + j] = 0.0
         _tabulate(exterior_kernels[exterior_side[e]], pbuffer + 8 * m * row, pw, pconsts, pcoords + 8 * g * c,
                   plocal, pperm)
-        _pack_cell(values, out_index, c, wo)
-        A[0] = 0.0
-        _tabulate(outflow_kernels[exterior_side[e]], pA, pwo, pconsts, pcoords + 8 * g * c, plocal, pperm)
-        outflow[exterior_side[e]] += A[0]
+        total = 0.0
+        for j in range(m):
+            total += buffer[row * m + j]
+        outflow[exterior_side[e]] -= total
     local[0], perm[0] = 0, 0
     for c in range(slots.shape[0]):
         _pack_cell(values, index, c, w)
@@ -145,7 +148,7 @@ class FusedTransport:
         if set(kernels.get(_EXTERIOR, {})) != set(open_tags):
             raise ValueError("FusedTransport: the exterior-facet integrals must be the open sides")
         mesh = surface.mesh
-        self.forms = [form, *surface.outflow_forms.values()]        # keep the kernels alive
+        self.forms = [form]                                        # keep the kernels alive
         owned = surface.ncells
         nodes, x = compat.geometry_nodes(mesh)
         ncells = len(nodes)
@@ -164,14 +167,6 @@ class FusedTransport:
         self.values = np.zeros(max(start, 1))
         pack = _Packing(form, functions, slots, ncells)
         self.index, self.offsets = pack.index, pack.offsets
-        if open_tags:
-            packs = [_Packing(surface.outflow_forms[t], functions, slots, ncells) for t in open_tags]
-            if any(p.index.shape != packs[0].index.shape or not np.array_equal(p.index, packs[0].index)
-                   for p in packs):
-                raise ValueError("FusedTransport: the outflow forms read different coefficients")
-            self.out_index, self.out_offsets = packs[0].index, packs[0].offsets
-        else:
-            self.out_index, self.out_offsets = np.zeros((ncells, 1), np.int64), np.zeros(2, np.int64)
         consts = [compat.form_constants(f) for f in self.forms]
         if any(c.size for c in consts):
             raise ValueError("FusedTransport: forms with constants are not supported")
@@ -222,13 +217,10 @@ class FusedTransport:
         self.interior_kernel = kernel_address(kernels[_INTERIOR][-1])
         self.exterior_kernels = np.array([kernel_address(tag_kernels[t]) for t in open_tags]
                                          or [kernel_address(any_kernel)], dtype=np.int64)
-        self.outflow_kernels = np.array([kernel_address(compat.integral_kernels_by_id(surface.outflow_forms[t])
-                                                        [_EXTERIOR][t]) for t in open_tags]
-                                        or [kernel_address(any_kernel)], dtype=np.int64)
         self.outflow_local = np.zeros(max(len(open_tags), 1))
         m, W = self.m, self.index.shape[1]
         self.buffer = np.zeros(max((2 * ni + len(self.exterior_cell)) * m, 1))
-        self.w, self.w2, self.wo = np.zeros(W), np.zeros(2 * W), np.zeros(max(self.out_index.shape[1], 1))
+        self.w, self.w2 = np.zeros(W), np.zeros(2 * W)
         self.c2 = np.zeros(2 * self.coords.shape[1])
         self.A = np.zeros(max(2 * m, 1))
         self.local = np.zeros(2, np.int32)
@@ -249,9 +241,9 @@ class FusedTransport:
             self.values[lo:hi] = v
         self.outflow_local[:] = 0.0
         _transport_stage(self.values, dR, self.outflow_local, self.consts, self.cell_kernel, self.interior_kernel,
-                         self.exterior_kernels, self.outflow_kernels, self.m, self.p1_mass, self.index, self.offsets,
-                         self.out_index, self.out_offsets, self.coords, self.interior_cells, self.interior_local,
+                         self.exterior_kernels, self.m, self.p1_mass, self.index, self.offsets,
+                         self.coords, self.interior_cells, self.interior_local,
                          self.interior_perm, self.exterior_cell, self.exterior_local, self.exterior_perm,
                          self.exterior_side, self.slots, self.inv_area, self.dofs, self.buffer, self.w, self.w2,
-                         self.wo, self.c2, self.A, self.local, self.perm)
+                         self.c2, self.A, self.local, self.perm)
         return self.outflow_local

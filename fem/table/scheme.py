@@ -432,7 +432,11 @@ class TableScheme:
         self.rhs_R_form = -transport + (self.exch + self.f) * wR * ufl.dx
         native = compat.NATIVE_JIT_FLAGS
         self.rhs_R = compat.compile_form(self.rhs_R_form, flags=native)
-        self.outflow_forms = {t: compat.compile_form(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * ds(t), flags=native)
+        # the outflow of each side: the transport's own boundary term summed over the test functions
+        # (Σ w = 1 on a triangle), at that term's quadrature, so that the mass balance is exact (the
+        # functional Q(R) max(s·n, 0) ds alone gets a lower estimated degree: 2·10⁻⁸ on DG-P1)
+        self.outflow_forms = {t: compat.compile_form(Q(R) * ufl.max_value(ufl.dot(s, n), 0.0) * wR * ds(t),
+                                                     flags=native)
                               for t in self.sides.open_tags}
 
     def _fv_reference_forms(self) -> None:
@@ -557,9 +561,14 @@ class TableScheme:
         self.inverse_mass(b, dR)
         if outflow is not None:
             for k, t_ in enumerate(self.sides.open_tags):
-                value = compat.assemble_scalar(self.outflow_forms[t_])
+                value = self.outflow_of(t_)
                 if k < len(outflow):
                     outflow[k] = value
+
+    def outflow_of(self, tag: int) -> float:
+        """The outflow rate of open side `tag` on the DG layers (DOLFINx's assembly, over every rank)."""
+        local = float(np.sum(compat.assemble_vector_array(self.outflow_forms[tag])[: self.nR]))
+        return float(self.comm.allreduce(local, op=MPI.SUM))
 
     def _fv_rates(self, dR: np.ndarray, outflow) -> None:
         """The finite volume's dR/dt: compiled (fem.table.finite_volume), or DOLFINx's assembly of its form."""

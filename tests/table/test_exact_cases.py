@@ -221,3 +221,23 @@ def test_the_large_cone_runs_to_t_end_on_two_ranks_in_its_reduced_form(tmp_path)
     assert abs(s["mass_balance"]) <= 1e-10 and s["table"]["min_R_rel"] >= -1e-12
     assert "progress 100.0%" in p.stderr and p.stderr.count("progress ") >= 10
     assert s["table"]["outflow"]["rim"] > 0.0
+
+
+@pytest.mark.parametrize("assembler", ["fused", "dolfinx"])
+def test_dg_p1_under_rain_balances_mass(assembler):
+    """Rain on the open L-shape over its equilibrium heap, DG-P1 (30 d cells, to t = 40): the poured
+    mass is the mass gained plus the outflow to 1e-10.  Each side's outflow is the transport's own
+    boundary term; the functional Q(R) max(s·n, 0) ds alone, at its lower estimated quadrature degree,
+    left 2.8e-9 here (2e-8 at equilibrium on 20 d cells)."""
+    from pathlib import Path
+
+    from fem.table import scene as table_scene
+
+    root = Path(__file__).resolve().parents[2]
+    sc = table_scene.load(root / "runs" / "rain_lshape.toml",
+                          ["table.cell_size=30", "output.times=[40.0]", 'scheme.layer="dg"', "scheme.degree=1",
+                           'heap.h0="theta_n * delta"', f'scheme.assembler="{assembler}"'])
+    result = heap_run(sc)
+    _check_balance_and_sign(result)
+    table = result.summary["table"]
+    assert table["poured"] > 0 and sum(table["outflow"].values()) > 0

@@ -26,7 +26,6 @@ import numpy as np
 from fem.core import native_ts
 from fem.open_cell import fused_stage as fused
 
-SIGNATURE = native_ts.SIGNATURE
 # the context: addresses and sizes of the fused stage's arrays, the PETSc Vec accessors,
 # two out-slots for array addresses, and the largest rate of R seen since the last read
 (_INTS, _NINTS, _FLOATS, _NFLOATS, _META, _WORK, _NWORK, _IWORK, _NU, _GET_READ, _RESTORE_READ,
@@ -81,10 +80,7 @@ def _rhs_p2(ts, t, U, F, ctx):
 @functools.lru_cache(maxsize=None)
 def _callback(dofs_per_cell: int):
     python = {2: _rhs_p0, 4: _rhs_p1, 6: _rhs_p2}[dofs_per_cell]
-    return numba.cfunc(SIGNATURE, cache=True)(python)
-
-
-_petsc = native_ts.petsc
+    return numba.cfunc(native_ts.SIGNATURE, cache=True)(python)
 
 
 def set_ssp(ts, kind: str, stages: int) -> None:
@@ -92,7 +88,7 @@ def set_ssp(ts, kind: str, stages: int) -> None:
     -ts_ssp_type and -ts_ssp_nstages, without a TSSetFromOptions per TS."""
     from petsc4py import PETSc
 
-    lib = _petsc()
+    lib = native_ts.petsc()
     integer = ctypes.c_int64 if np.dtype(PETSc.IntType).itemsize == 8 else ctypes.c_int32
     err = lib.TSSSPSetType(ctypes.c_void_p(ts.handle), ctypes.c_char_p(kind.encode()))
     if kind in ("rks2", "rks3"):                 # rk104 has its fixed ten stages
@@ -105,7 +101,6 @@ class NativeRHS:
     """Registers a `fused.FusedRHS` as the C right-hand side of a (serial) TS."""
 
     def __init__(self, stage: fused.FusedRHS, ts, F, n_local: int):
-        lib = _petsc()
         self.stage = stage                        # keeps the arrays alive
         self.ctx = np.zeros(_SIZE, dtype=np.int64)
         for slot, a in ((_INTS, stage.ints), (_FLOATS, stage.floats), (_META, stage.meta), (_WORK, stage.work),
@@ -113,15 +108,11 @@ class NativeRHS:
             self.ctx[slot] = a.ctypes.data
         self.ctx[_NINTS], self.ctx[_NFLOATS], self.ctx[_NWORK] = len(stage.ints), len(stage.floats), len(stage.work)
         self.ctx[_NU] = n_local
-        for slot, name in ((_GET_READ, "VecGetArrayRead"), (_RESTORE_READ, "VecRestoreArrayRead"),
-                           (_GET, "VecGetArray"), (_RESTORE, "VecRestoreArray")):
-            self.ctx[slot] = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
+        self.ctx[[_GET_READ, _RESTORE_READ, _GET, _RESTORE]] = native_ts.accessor_addresses()
         self.rate_view = self.ctx[_RATE:_RATE + 1].view(np.float64)
         self.rate_view[0] = -np.inf
         self.callback = _callback(len(stage.block))
-        err = lib.TSSetRHSFunction(ts.handle, F.handle, self.callback.address, self.ctx.ctypes.data)
-        if err:
-            raise RuntimeError(f"TSSetRHSFunction failed with PETSc error {err}")
+        native_ts.register_rhs(ts, F, self.callback, self.ctx)
 
     def take_rate(self) -> float:
         """The largest ∂R/∂t of the stages since the last call (−inf if none)."""

@@ -24,11 +24,8 @@ import numba
 import numpy as np
 
 from fem.core import native_ts
-from fem.table import fitted as fitted_h
 from fem.table.finite_volume import layer_rates, limited_gradients
-from fem.table.fitted import add_dissipation, apply_fits, blend_gradients, heap_cells_fitted
-from fem.table.scheme import SaturatedExchange, heap_stage, heap_vertices_and_cells
-from fem.table.vertex_kernels import vertex_gradient_sums
+from fem.table.scheme import SaturatedExchange, fitted_heap_stage, heap_stage
 
 # the arrays of a stage, in the order of their slots: (name, kind, ndim); kind f = float64, i = int64, b = bool
 ARRAYS = (("X", "f", 2), ("cells_h", "i", 2), ("cells_g", "i", 2), ("h", "f", 1), ("g", "f", 2),
@@ -46,8 +43,7 @@ ARRAYS = (("X", "f", 2), ("cells_h", "i", 2), ("cells_g", "i", 2), ("h", "f", 1)
 SLOT = {name: k for k, (name, _, _) in enumerate(ARRAYS)}
 DTYPES = {"f": np.float64, "i": np.int64, "b": np.bool_}
 # the floats and the integers of a stage
-(F_THETA_N, F_V_UH, F_XI_PRIME, F_D_DEPOSIT, F_EPS2, F_DEP_RATE, F_CACHE_T, F_TOP_RATE, F_TAU, F_NOISE, F_ALPHA,
- N_FLOATS) = range(12)
+(F_THETA_N, F_V_UH, F_XI_PRIME, F_D_DEPOSIT, F_EPS2, F_DEP_RATE, F_CACHE_T, F_TOP_RATE, F_ALPHA, N_FLOATS) = range(10)
 (I_CORRECTED, I_CONTINUOUS, I_SATURATED, I_UNIFORM, I_POSITIVE, I_NH, I_NR, I_NQ, I_OWNED, I_EVALUATIONS,
  I_CACHED, I_FITTED, N_INTS) = range(13)
 # the context: the Vec accessors, two out-slots for U's and F's arrays, the floats, the integers, then
@@ -105,23 +101,12 @@ def _stage(u, f, ctx, t):
     node, areas, cells_R = _i1(ctx, 6), _f1(ctx, 7), _i2(ctx, 8)
     exch = _f1(ctx, 17)
     if ints[I_FITTED]:                                     # TableScheme._fitted_exchange
-        vertex_gradient_sums(X, cells_h, cells_g, areas, h, g)    # update_direction
-        for r in range(g.shape[0]):
-            if weight_g[r, 0] > 0:
-                g[r, 0] /= weight_g[r, 0]
-                g[r, 1] /= weight_g[r, 0]
-        fit, ell, fg, trust, kappa, limited = _f2(ctx, 48), _f1(ctx, 49), _f2(ctx, 51), _f1(ctx, 52), _f1(ctx, 53), \
-            _f1(ctx, 54)
-        apply_fits(h, _i1(ctx, 45), _i1(ctx, 46), _f2(ctx, 47), fit)
-        blend_gradients(h, fit, ell, g, node, _b1(ctx, 50), floats[F_THETA_N], floats[F_TAU], floats[F_NOISE], fg,
-                        trust, kappa)
-        H, layer, Rcell = _f1(ctx, 10), _f1(ctx, 11), _f1(ctx, 12)
-        heap_cells_fitted(X, cells_h, h, fg, kappa, areas, cells_R, R, H, layer, Rcell, _f2(ctx, 18), _f1(ctx, 19),
-                          limited)
-        add_dissipation(h, fit, ell, trust, limited, floats[F_ALPHA], H)
-        heap_vertices_and_cells(H, layer, _f1(ctx, 13), _b1(ctx, 14), floats[F_THETA_N], ints[I_SATURATED] != 0,
-                                floats[F_V_UH], floats[F_XI_PRIME], floats[F_D_DEPOSIT], cells_h, Rcell,
-                                ints[I_UNIFORM] != 0, _f1(ctx, 15), _f1(ctx, 16), f[:nh], exch)
+        fitted_heap_stage(X, cells_h, cells_g, h, g, weight_g, node, areas, cells_R, R, _f1(ctx, 10), _f1(ctx, 11),
+                          _f1(ctx, 12), _f1(ctx, 13), _b1(ctx, 14), floats[F_THETA_N], ints[I_SATURATED] != 0,
+                          floats[F_V_UH], floats[F_XI_PRIME], floats[F_D_DEPOSIT], ints[I_UNIFORM] != 0,
+                          _f1(ctx, 15), _f1(ctx, 16), f[:nh], exch, _f2(ctx, 18), _f1(ctx, 19), _i1(ctx, 45),
+                          _i1(ctx, 46), _f2(ctx, 47), _f2(ctx, 48), _f1(ctx, 49), _b1(ctx, 50), _f2(ctx, 51),
+                          _f1(ctx, 52), _f1(ctx, 53), _f1(ctx, 54), floats[F_ALPHA])
     else:
         heap_stage(X, cells_h, cells_g, h, g, weight_g, node, ints[I_CORRECTED] != 0, ints[I_CONTINUOUS] != 0,
                    areas, cells_R, R, _f1(ctx, 10), _f1(ctx, 11), _f1(ctx, 12), _f1(ctx, 13), _b1(ctx, 14),
@@ -224,8 +209,7 @@ class NativeTableRHS:
         self.floats[[F_THETA_N, F_V_UH, F_XI_PRIME, F_D_DEPOSIT, F_EPS2, F_DEP_RATE]] = (
             surf.smodel.theta_n, ex.v_uh, 0.0 if saturated else ex.xi_prime, surf.d_deposit, fv.eps2, fv.dep_rate)
         if fits is not None:
-            self.floats[[F_TAU, F_NOISE, F_ALPHA]] = (fitted_h.AGREEMENT_TOLERANCE, fitted_h.RESIDUAL_TOLERANCE,
-                                                      fits.alpha)
+            self.floats[F_ALPHA] = fits.alpha
         self.ints = np.zeros(N_INTS, dtype=np.int64)
         self.ints[[I_CORRECTED, I_CONTINUOUS, I_SATURATED, I_UNIFORM, I_POSITIVE, I_NH, I_NR, I_NQ, I_OWNED,
                    I_FITTED]] = (surf.corrected, True, saturated, surf._uniform_erosion, fv.positive, surf.nh,

@@ -89,6 +89,8 @@ from fem.table.options import check_scheme_options
 from fem.table.vertex_kernels import (cell_layers, corner_geometry, minmod3, sector_descent,  # noqa: F401
                                       sector_descent_pre, vertex_gradient_sums, vertex_sums)
 from fem.model import InterpolatedExchange, Model, SaturatedExchange, interpolated_rate
+from fem.table.fitted import (AGREEMENT_TOLERANCE, RESIDUAL_TOLERANCE, add_dissipation, apply_fits,
+                              blend_gradients, heap_cells_fitted)
 
 log = logging.getLogger(__name__)
 
@@ -247,14 +249,37 @@ def heap_stage(X, cells, cells_g, h, g, weight_g, node_of_vertex, corrected, con
     """The whole heap part of a stage on one rank, in one call: the vertex gradients (if the direction or
     the Hamiltonian needs them), `heap_cells`, `heap_vertices_and_cells`."""
     if continuous or corrected:
-        vertex_gradient_sums(X, cells, cells_g, areas, h, g)
-        for r in range(g.shape[0]):
-            if weight_g[r, 0] > 0:
-                g[r, 0] /= weight_g[r, 0]
-                g[r, 1] /= weight_g[r, 0]
+        _vertex_gradients(X, cells, cells_g, areas, h, g, weight_g)
     heap_cells(X, cells, h, g, node_of_vertex, corrected, areas, cells_R, R, H, layer, means, inv_len, inv_orient)
     heap_vertices_and_cells(H, layer, weight, fixed, theta_n, saturated, v_uh, xi_prime, d_deposit, cells, means,
                             uniform_erosion, ero, dep, dh, exch)
+
+
+@numba.njit(cache=True)
+def fitted_heap_stage(X, cells, cells_g, h, g, weight_g, node_of_vertex, areas, cells_R, R, H, layer, means, weight,
+                      fixed, theta_n, saturated, v_uh, xi_prime, d_deposit, uniform_erosion, ero, dep, dh, exch,
+                      inv_len, inv_orient, ptr, idx, C, fit, ell, on_edge, fg, trust, kappa, limited, alpha):
+    """`heap_stage` with the fitted Hamiltonian (fem.table.fitted) on one rank, in one call: the
+    area-averaged vertex gradients, the fits and their blend, the descent, the dissipation, then
+    `heap_vertices_and_cells`."""
+    _vertex_gradients(X, cells, cells_g, areas, h, g, weight_g)
+    apply_fits(h, ptr, idx, C, fit)
+    blend_gradients(h, fit, ell, g, node_of_vertex, on_edge, theta_n, AGREEMENT_TOLERANCE, RESIDUAL_TOLERANCE, fg,
+                    trust, kappa)
+    heap_cells_fitted(X, cells, h, fg, kappa, areas, cells_R, R, H, layer, means, inv_len, inv_orient, limited)
+    add_dissipation(h, fit, ell, trust, limited, alpha, H)
+    heap_vertices_and_cells(H, layer, weight, fixed, theta_n, saturated, v_uh, xi_prime, d_deposit, cells, means,
+                            uniform_erosion, ero, dep, dh, exch)
+
+
+@numba.njit(cache=True, inline="always")
+def _vertex_gradients(X, cells, cells_g, areas, h, g, weight_g):
+    """g ← the area-weighted mean of the P1 gradients at each vertex (one rank)."""
+    vertex_gradient_sums(X, cells, cells_g, areas, h, g)
+    for r in range(g.shape[0]):
+        if weight_g[r, 0] > 0:
+            g[r, 0] /= weight_g[r, 0]
+            g[r, 1] /= weight_g[r, 0]
 
 
 @dataclass(frozen=True)
@@ -514,19 +539,25 @@ class TableScheme:
         """`exchange` with the fitted Hamiltonian (fem.table.fitted): the area-averaged gradients (the
         direction, and the descent on the table's edge), the fits, the descent and its reductions, the
         dissipation, then the vertex rates and the triangles' sources as in the default."""
-        from fem.table.fitted import add_dissipation, heap_cells_fitted
-
-        self.update_direction()
         fits = self.fits
+        if self.comm.size == 1:
+            fitted_heap_stage(self.X, self.cells_h, self.cells_g, self.h.x.array, self.grad_h.x.array.reshape(-1, 2),
+                              self._weight_g, self._node_of_vertex, self.areas_cell, self.cells_R, self.R.x.array,
+                              self._Hf.x.array, self._meanf.x.array, self._Rcell, self._weight, self._fixed_mask,
+                              theta_n, saturated, v_uh, xi_prime, self.d_deposit, self._uniform_erosion, self._ero,
+                              self._dep, dh[: self.nh], self._exch_cell, self._inv_len, self._inv_orient, fits.ptr,
+                              fits.idx, fits.C, fits.fit, fits.ell, fits.on_edge, fits.g, fits.trust, fits.kappa,
+                              self._limitedf.x.array, fits.alpha)
+            return
+        self.update_direction()
         fit = fits()
         g = fits.gradients(self.grad_h.x.array.reshape(-1, 2), self._node_of_vertex, theta_n)
         H, layer, limited = self._Hf.x.array, self._meanf.x.array, self._limitedf.x.array
         heap_cells_fitted(self.X, self.cells_h, self.h.x.array, g, fits.kappa, self.areas_cell, self.cells_R, self.R.x.array,
                           H, layer, self._Rcell, self._inv_len, self._inv_orient, limited)
-        if self.comm.size > 1:
-            compat.ghost_reduce(self._Hf, "max")
-            compat.ghost_reduce(self._limitedf, "max")
-            compat.ghost_reduce(self._meanf, "add")
+        compat.ghost_reduce(self._Hf, "max")
+        compat.ghost_reduce(self._limitedf, "max")
+        compat.ghost_reduce(self._meanf, "add")
         add_dissipation(self.h.x.array, fit, fits.ell, fits.trust, limited, fits.alpha, H)
         heap_vertices_and_cells(H, layer, self._weight, self._fixed_mask, theta_n, saturated, v_uh, xi_prime,
                                 self.d_deposit, self.cells_h, self._Rcell, self._uniform_erosion, self._ero,

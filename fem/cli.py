@@ -241,16 +241,21 @@ def _open_cell_lines(s: dict, c: dict) -> list[str]:
 
 def _table_lines(s: dict, t: dict) -> list[str]:
     q = t["mesh_quality"]
+    steady = t.get("steady")
+    reached = (f"{s['steps']} pseudo-time steps to the equilibrium ({'settled' if steady['settled'] else 'NOT settled'})"
+               if steady else f"{s['steps']} steps to t = {s['t_reached']:.6g}")
     lines = [f"{s['scene']}: 2-D heap, {t['triangles']} triangles (radius ratio ≥ {q['radius_ratio_min']:.2f}), "
-             f"{t['vertices']} vertices, {s['steps']} steps to t = {s['t_reached']:.6g}, {s['ranks']} rank(s)",
-             f"{'mass balance (rel.)':<24}{s['mass_balance']:>14.3e}",
+             f"{t['vertices']} vertices, {reached}, {s['ranks']} rank(s)",
+             f"{'mass balance (rel.)':<24}{s['mass_balance']:>14.3e}" + ("  (outflow rate / source − 1)" if steady else ""),
              f"{'min R':<24}{t['min_R']:>14.3e}",
-             f"{'poured':<24}{t['poured']:>14.6g}",
+             f"{'source rate' if steady else 'poured':<24}{t['poured']:>14.6g}",
              f"{'stage evaluations':<24}{t['stage_evaluations']:>14.4g}  (triangle-stages)"]
+    if steady:
+        lines.append(f"{'residual (rel. L1)':<24}{steady['residual']:>14.3e}")
     if t.get("drained_set"):
         lines.append(f"{'moved off drained set':<24}{t['drained_mass_moved']:>14.6g}")
     for side, v in t["outflow"].items():
-        lines.append(f"{'outflow ' + side:<24}{v:>14.6g}")
+        lines.append(f"{('outflow rate ' if steady else 'outflow ') + side:<24}{v:>14.6g}")
     return lines
 
 

@@ -110,7 +110,8 @@ def stop_on_signals(flag: StopFlag):
 
 def step_through(stepper, times, done: int, at_output, save=None, timing=None):
     """Advance to each of times[done:]; after each, at_output(t) (the frame) and save(t, done) (the
-    checkpoint, with done the frames so far).  Returns (stop, done): stop is None, the Interrupted
+    checkpoint, with done the frames so far); a stepper that has settled (a steady solve) gives one
+    frame, at the time it settled.  Returns (stop, done): stop is None, the Interrupted
     (the state was saved where it stopped) or the SolverError (the last checkpoint stays good).
     `timing(solve_seconds)` is called after each output time with the time spent stepping so far."""
     solve = 0.0
@@ -121,10 +122,15 @@ def step_through(stepper, times, done: int, at_output, save=None, timing=None):
             solve += time.perf_counter() - t0
             if timing is not None:
                 timing(solve)
+            settled = getattr(stepper, "settled", False)
+            if settled:                          # a steady solve: its one frame, where it settled
+                t = stepper.t
             at_output(t)
             done += 1
             if save is not None:
                 save(t, done)
+            if settled:
+                break
     except Interrupted as exc:
         if save is not None:
             save(exc.t, done)

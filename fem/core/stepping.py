@@ -124,6 +124,7 @@ class Stepper:
         self.pending_signal = 0                  # a signal seen on the step that reached an output time
         self.t_prev = 0.0
         self.dt_next = 0.0
+        self.settled = False                     # a steady solve reached its equilibrium (settle())
         self._solved = False
         self.ts = PETSc.TS().create(comm=comm)
         self.ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
@@ -200,6 +201,8 @@ class Stepper:
             raise SolverError(self.failure)
         if self.interrupted:
             raise Interrupted(self.interrupted, self.ts.getTime())
+        if self.settled:                         # a steady solve ends where it settled, not at t_goal
+            return True
         reason = self.ts.getConvergedReason()
         if failed is not None or reason < 0:
             raise SolverError(self._diagnose(reason, failed))
@@ -241,6 +244,12 @@ class Stepper:
         if ierr is not None:
             msg += f" (PETSc error code {ierr})"
         return msg
+
+    def settle(self) -> None:
+        """End the integration after this step (from a post-step object): a steady solve's equilibrium.
+        `advance_to` then returns at the step's time, short of its goal."""
+        self.settled = True
+        self.ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
 
     @property
     def t(self) -> float:

@@ -68,13 +68,15 @@ def sections() -> dict[str, list[tuple]]:
     from fem.open_cell.scene import CellSpec, MeshSpec, OutputSpec, Scheme
     from fem.table.geometry import TableSpec
     from fem.table.scene import HeapSpec, TableOutputSpec, TableSchemeSpec
+    from fem.table.steady import SteadySpec
 
     theta_n = (("theta_n", "0.5", "the neutral slope θ_n (rad); θ_max = θ_n + η"),)
     return {
         "The open cell (1-D)": [("model", ModelSpec, ()), ("cell", CellSpec, ()), ("mesh", MeshSpec, ()),
                                 ("scheme", Scheme, ()), ("output", OutputSpec, ())],
         "A heap on a table (2-D)": [("model", ModelSpec, theta_n), ("table", TableSpec, ()), ("heap", HeapSpec, ()),
-                                    ("scheme", TableSchemeSpec, ()), ("output", TableOutputSpec, ())],
+                                    ("scheme", TableSchemeSpec, ()), ("output", TableOutputSpec, ()),
+                                    ("steady", SteadySpec, ())],
     }
 
 

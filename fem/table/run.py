@@ -71,6 +71,7 @@ class TableResult:
     solve_at: list = field(default_factory=list)    # time-loop seconds to each output time of this run
     steps_at: list = field(default_factory=list)    # steps to each output time (of this run, after a restart)
     drained_at: dict = field(default_factory=dict)  # output index -> the drained owned vertices then (this run)
+    history: list = field(default_factory=list)     # a steady solve's (step, flux balance, residual) per state
 
 
 def _check_everywhere(comm, bad_local: bool, message: str) -> None:
@@ -135,10 +136,22 @@ class TableRun(RunProblem):
                               "heap.source must be finite and ≥ 0 (grains are poured, not taken)")
             surf.source = source
             surf.source_steady = not _depends_on_t(sc.heap.source)
+        self.local = None
+        if sc.steady is not None:                   # the equilibrium only (fem.table.steady)
+            from fem.table.steady import LocalSteps
+
+            if not sides.open_tags:
+                raise SceneError("a steady solve needs an open side: on a closed table the poured mass has "
+                                 "nowhere to go and there is no equilibrium")
+            _check_everywhere(comm, not np.all(surf.source(0.0) > 0),
+                              "a steady solve needs heap.source > 0 on every triangle (the equilibrium is "
+                              "unique only so)")
+            self.local = LocalSteps(surf, sc.steady, surf.total(surf.source(0.0)))
         finite_delta = np.where(np.isfinite(pts_v["delta"]), pts_v["delta"], 0.0)
         delta_max = comm.allreduce(float(np.max(finite_delta, initial=0.0)), op=MPI.MAX)
         self.events = sc.events(max(delta_max, 1e-12))
-        self.times = times = [scene_file.evaluate_time(t, self.events) for t in sc.output.times]
+        self.times = times = [scene_file.evaluate_time(t, self.events) for t in sc.output.times] \
+            if self.local is None else [PSEUDO_TIME_CAP]
         if any(t < 0 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
             raise SceneError(f"output.times must be ≥ 0 and strictly increasing, got {times}")
         self.quality = quality = T.quality(mesh)
@@ -146,7 +159,13 @@ class TableRun(RunProblem):
         log.info("%s: %d triangles, %d vertices (radius ratio ≥ %.2f) on %d rank(s), to t = %g%s", sc.name,
                  quality["triangles"], self.vertices, quality["radius_ratio_min"], comm.size, times[-1],
                  f", restarting at t = {ckpt.t:.6g}" if ckpt else "")
-        self.bar = bar = Progress(times[-1], comm, progress)
+        if self.local is None:
+            self.bar = bar = Progress(times[-1], comm, progress)
+        else:                                       # a steady solve's progress: its steps of max_steps
+            self.bar = Progress(sc.steady.max_steps, comm, progress)
+
+            def bar(t):
+                self.bar(self.stepper.steps)
         self.result = result = TableResult(sc, times, frames={"h": [], "R": []}, surface=surf)
 
         def outflow_row(st):
@@ -158,7 +177,7 @@ class TableRun(RunProblem):
         self.drained = drained_mod.DrainedSet(surf) \
             if sc.scheme.dead_zone and drained_mod.applies(surf, poured) else None
         self.stepper = stepper = TableStepper(surf, h0, R0, sc.scheme.step_fraction, progress=bar, stop_flag=flag,
-                                              records=[outflow_row], drained=self.drained)
+                                              records=[outflow_row], drained=self.drained, local=self.local)
         self.mass0 = surf.mass(h0, R0)
         self.table = table = CanonicalTable(surf) if (folder is not None or ckpt is not None) else None
         if folder is not None and sc.output.fields:
@@ -179,6 +198,8 @@ class TableRun(RunProblem):
         self.result.steps_at.append(self.stepper.steps)
 
     def frame(self, t: float) -> None:
+        if self.local is not None:                  # the steady solve's one frame, where it settled
+            self.times = [t]
         h, R, _ = self.stepper.state
         self.result.frames["h"].append(h.copy())
         self.result.frames["R"].append(R.copy())
@@ -201,6 +222,16 @@ class TableRun(RunProblem):
         mass = surf.mass(h, R)
         balance = (float("nan") if failed else
                    (mass + float(np.sum(q)) - poured_total - self.mass0) / max(self.mass0 + poured_total, 1e-300))
+        steady = None
+        if self.local is not None:                  # the equilibrium's balance: outflow rates against the source
+            q = comm.bcast(np.array(self.local.outflow_rate), root=0)
+            poured_total = self.local.source_total
+            balance = float("nan") if failed else (float(np.sum(q)) - poured_total) / poured_total
+            result.history = self.local.history
+            steady = {"settled": bool(stepper.settled), "flux_balance": self.local.balance,
+                      "residual": self.local.residual, "pseudo_time": stepper.t,
+                      "tolerance": sc.steady.tolerance, "residual_tolerance": sc.steady.residual,
+                      "window": sc.steady.window}
         R_top = max([float(np.max(np.abs(R_), initial=0.0)) for R_ in [*result.frames["R"], R]])
         Rmax = comm.allreduce(max(R_top if np.isfinite(R_top) else 0.0, 1e-300), op=MPI.MAX)
         if self.writer is not None:
@@ -217,6 +248,7 @@ class TableRun(RunProblem):
              "rhs": "native" if stepper.native is not None else "python",
              "drained_set": self.drained is not None,
              "drained_mass_moved": comm.allreduce(stepper.drained_moved),
+             "steady": steady,
              "min_R": stepper.min_R, "min_R_rel": stepper.min_R / Rmax,
              "mesh_quality": self.quality, "events": self.events, "times": self.times[:done]})
 
@@ -225,6 +257,9 @@ class TableRun(RunProblem):
 
         compat.write_xdmf_mesh_tags(str(folder_path / "table.xdmf"), self.mesh, self.tags)   # collective
         io.on_rank0(self.comm, f"the outputs in {folder_path}", _write_outputs, folder_path, self.result, self.surf)
+
+
+PSEUDO_TIME_CAP = 1e300       # a steady solve's goal: it ends where it settles (fem.table.steady)
 
 
 def _depends_on_t(expr) -> bool:

@@ -34,12 +34,16 @@ A 2-D scene has a ``[table]`` section (fem.table) and a ``[heap]`` section::
                              # 1-D open cell of length δ_max (the largest distance to an open edge)
     fields = true            # fields.xdmf: h (vertices), R, |∇h| and Q(R)s (triangles)
     records = 2000           # rows of outflow.csv (the outflow of every open side against time)
+    [steady]                 # optional: the equilibrium of a pouring scene, not its transient
+    tolerance = 1e-4         # |outflow − source| / source (fem.table.steady); residual = 1e-2,
+                             # window = 10, max_steps = 100000.  One frame, no output.times.
 
 ``delta`` is the distance to the nearest open edge, ``r`` the distance to the origin;
 the [model] names are d, gamma, v0, alpha, xi_prime, v_uh, eta, theta_n and theta_max = θ_n + η.
 """
 from __future__ import annotations
 
+import ast
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +53,7 @@ from fem import model as M
 from fem.core import scene_file
 from fem.core.errors import SceneError
 from fem.table.options import check_scheme_options
+from fem.table.steady import SteadySpec
 
 MODEL_NAMES = ("d", "gamma", "v0", "alpha", "xi_prime", "v_uh", "eta", "theta_n", "theta_max")
 FIELD_NAMES = ("x", "y", "r", "delta") + MODEL_NAMES
@@ -96,6 +101,7 @@ class TableScene:
     output: TableOutputSpec
     name: str = "scene"
     base_dir: str = "."
+    steady: SteadySpec | None = None  # [steady]: solve for the equilibrium (fem.table.steady)
 
     def names(self) -> dict:
         m = self.model
@@ -117,11 +123,11 @@ class TableScene:
 def from_dict(data: dict, name: str = "scene", base_dir: str = ".") -> TableScene:
     from fem.table.geometry import TableSpec
 
-    allowed = {"model", "table", "heap", "scheme", "output"}
+    allowed = {"model", "table", "heap", "scheme", "output", "steady"}
     unknown = set(data) - allowed
     if unknown:
         raise SceneError(f"unknown section(s) {sorted(unknown)} in a 2-D scene; allowed: {sorted(allowed)}")
-    for sec in allowed:
+    for sec in sorted(allowed):
         if not isinstance(data.get(sec, {}), dict):
             raise SceneError(f"[{sec}] must be a table")
     model_raw = dict(data.get("model", {}))
@@ -143,8 +149,15 @@ def from_dict(data: dict, name: str = "scene", base_dir: str = ".") -> TableScen
     if table.file is not None:
         p = Path(table.file)
         table = type(table)(**{**table.__dict__, "file": str(p if p.is_absolute() else Path(base_dir) / p)})
+    steady = None
+    if "steady" in data:
+        if "times" in data.get("output", {}):
+            raise SceneError("a steady solve ([steady]) writes one frame, the equilibrium: remove output.times "
+                             "(pseudo-time is not time)")
+        steady = scene_file.section(SteadySpec, "steady", data["steady"], _typed)
+        parts["output"] = TableOutputSpec(**{**parts["output"].__dict__, "times": ("t_end",)})
     sc = TableScene(model, float(theta_n), table, parts["heap"], parts["scheme"], parts["output"],
-                      name, base_dir)
+                      name, base_dir, steady)
     _validate(sc)
     return sc
 
@@ -198,6 +211,26 @@ def _validate(sc: TableScene) -> None:
                          "heap.source > 0, else nothing moves")
     if not sc.output.times:
         raise SceneError("output.times must name at least one time")
+    if sc.steady is not None:
+        _validate_steady(sc)
+
+
+def _validate_steady(sc: TableScene) -> None:
+    st, src = sc.steady, sc.heap.source
+    if s_bad := [k for k, ok in (("tolerance", 0 < st.tolerance < 1), ("residual", 0 < st.residual <= 1),
+                                 ("window", st.window >= 1), ("max_steps", st.max_steps >= 1)) if not ok]:
+        raise SceneError(f"steady.{s_bad[0]} out of range: tolerance and residual in (0, 1), window and "
+                         f"max_steps ≥ 1; got {st}")
+    if sc.scheme.layer != "fv":
+        raise SceneError("a steady solve steps each triangle at its own bound: it needs the finite volume "
+                         f"(scheme.layer = \"fv\"), got scheme.layer = {sc.scheme.layer!r}")
+    if isinstance(src, str):
+        tree = scene_file.parse_field(src, "heap.source", FIELD_NAMES + ("t",))
+        if any(isinstance(n, ast.Name) and n.id == "t" for n in ast.walk(tree)):
+            raise SceneError("a steady solve needs a source constant in time; heap.source depends on t")
+    elif not src > 0:
+        raise SceneError("a steady solve is for pouring scenes: the equilibrium is unique only under a source "
+                         f"> 0 on every triangle (heap.source = {src!r})")
 
 
 def load(path, overrides=()) -> TableScene:

@@ -39,6 +39,17 @@ class TableControl:
 
     def dt(self, R_top: float) -> float:
         st = self.st
+        if st.local is not None:               # a steady solve: the smallest of every unknown's own bound
+            base = st.rate_bound()
+            if st.local.settled:
+                st.settle()
+            elif st.steps >= st.local.spec.max_steps:
+                raise stepping.StepFailure(
+                    f"the steady solve has not settled after steady.max_steps = {st.local.spec.max_steps} steps "
+                    f"(flux balance {st.local.balance:.3g} against steady.tolerance = {st.local.spec.tolerance:g}, "
+                    f"residual {st.local.residual:.3g} against steady.residual = {st.local.spec.residual:g}): "
+                    "raise steady.max_steps, or the tolerances if the residual has stopped falling")
+            return st.step_fraction * st.ssp * base
         if st.surf.fv is not None:             # each triangle's own bound, from the state's rates
             return st.step_fraction * st.ssp * st.rate_bound()
         return st.step_fraction * st.ssp * st.surf.stable_dt_at(R_top)
@@ -56,12 +67,14 @@ class TableStepper(stepping.Stepper):
     On one rank the default scheme's stages are TS's compiled C callback (fem.table.native_rhs), which
     keeps that reuse itself; `native` is None where the Python callback `_rhs` runs them."""
 
-    def __init__(self, surf, h0, R0, step_fraction: float, progress=None, stop_flag=None, records=(), drained=None):
+    def __init__(self, surf, h0, R0, step_fraction: float, progress=None, stop_flag=None, records=(), drained=None,
+                 local=None):
         from petsc4py import PETSc
 
         super().__init__(surf.comm, progress, stop_flag)
         self.surf, self.step_fraction, self.records = surf, step_fraction, list(records)
         self.drained, self.drained_moved = drained, 0.0
+        self.local = local                      # a steady solve's fem.table.steady.LocalSteps, or None
         self.nh, self.nR = surf.nh, surf.nR
         self.nq = len(surf.sides.open_tags) if self.comm.rank == 0 else 0
         n = self.nh + self.nR + self.nq
@@ -86,7 +99,7 @@ class TableStepper(stepping.Stepper):
         if self.ssp <= 0:
             raise SolverError("the SSP method chosen by the PETSc options has no known SSP coefficient")
         self.min_R = self.comm.allreduce(float(np.min(R0[: self.nR], initial=0.0)), op=MPI.MIN)
-        if native_rhs.eligible(surf):
+        if native_rhs.eligible(surf) and local is None:
             self.native = native_rhs.NativeTableRHS(surf, self.ts, self.F, n, self.nq)
             self._F_bound = self.F.duplicate()
         self.dt_next = self._dt_of_state()
@@ -121,10 +134,12 @@ class TableStepper(stepping.Stepper):
                 return
         self._evaluate(t, x, f)
 
-    def _evaluate(self, t, x, f) -> None:
+    def _evaluate(self, t, x, f, scaled: bool = True) -> None:
         nh, nR = self.nh, self.nR
         self.surf.rates(t, x[:nh], x[nh:nh + nR], f[:nh], f[nh:nh + nR], f[nh + nR:])
         self._stage_evaluations += self.triangles
+        if scaled and self.local is not None:
+            self.local.scale(f[:nh], f[nh:nh + nR])
 
     def rate_bound(self) -> float:
         """The forward-Euler bound of the current state (the finite volume; collective); its rates are
@@ -135,6 +150,13 @@ class TableStepper(stepping.Stepper):
         x = self.X.getArray(readonly=True).copy()
         f = np.empty_like(x)
         t = self.t
+        if self.local is not None:             # the raw rates settle the solve and set D; then scaled
+            nh, nR = self.nh, self.nR
+            self._evaluate(t, x, f, scaled=False)
+            base = self.local.update(f[:nh], f[nh:nh + nR], f[nh + nR:])
+            self.local.scale(f[:nh], f[nh:nh + nR])
+            self._cached = (t, x, f)
+            return base
         self._evaluate(t, x, f)
         self._cached = (t, x, f)
         return self.surf.fv_stable_dt()

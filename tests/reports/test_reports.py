@@ -143,3 +143,17 @@ def test_the_native_stage_benchmark_runs_both_callbacks_side_by_side():
     row = bench.measure("strip30", 4.76, "fitted", 1)
     assert row["native_s"] > 0 and row["python_s"] > 0 and row["steps"] > 10 and row["triangles"] > 100
     assert row["min"] <= row["native_over_python"] <= row["max"]
+
+
+def test_the_steady_benchmark_compares_the_equilibria():
+    """benchmarks/table_steady.py: the time-stepped finite volume and the steady solve of one table, their
+    evaluations and solve times side by side, and the steady equilibrium against the time-stepped one."""
+    spec = importlib.util.spec_from_file_location("table_steady", REPO / "benchmarks" / "table_steady.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rows, ratio = bench.measure("lshape", 30.0, 1, False)
+    fv, steady = rows
+    assert fv["kind"] == "fv" and steady["kind"] == "steady" and fv["triangles"] == steady["triangles"] > 100
+    assert ratio["evaluations_fv_over_steady"] == fv["stage_evaluations"] / steady["stage_evaluations"] > 5
+    assert steady["outflow_rate_rel_max"] <= 1e-3 and steady["dh_rel_l1"] <= 1e-4, steady
+    assert len(ratio["history"]) == steady["steps"] + 1 and ratio["history"][-1][1] <= 1e-4

@@ -135,3 +135,42 @@ def test_the_mesh_is_model_to_mesh_s_on_two_ranks(tmp_path):
     """The same global mesh on two ranks (gathered in a canonical order: DOLFINx's partition itself varies
     from run to run there)."""
     _same_as_model_to_mesh(tmp_path, 2)
+
+
+def test_small_tables_are_meshed_directly():
+    """Below 4·10⁵ estimated triangles gmsh meshes the table at its cell (no refinement): every delivered
+    scene, and the large cone of 164 160 triangles."""
+    from fem.table import scene as table_scene
+
+    root = Path(__file__).resolve().parents[2]
+    for path in sorted((root / "runs").glob("*.toml")):
+        sc = table_scene.load(path) if "[table]" in path.read_text() else None
+        if sc is not None:
+            assert geometry.refinements(sc.table) == 0, path
+    assert geometry.refinements(TableSpec(shape="disc", size=(300.0,), cell_size=2.0)) == 0
+    assert geometry.refinements(TableSpec(shape="disc", size=(300.0,), cell_size=0.8087)) == 2
+
+
+@pytest.mark.slow
+def test_a_large_table_is_meshed_coarser_and_refined(monkeypatch):
+    """A disc of radius 50 at cell 0.17 (6.3·10⁵ triangles estimated): meshed at 0.68 and refined twice, so
+    the count is the estimate's (within 5%), the rim's nodes lie on the circle, every boundary edge is
+    tagged, and the triangles are as well shaped as gmsh's own: the smallest radius ratio ≥ 0.7 and the
+    smallest inscribed radius ≥ 0.2 cell (measured 0.838 and 0.208; equilateral: 1 and 0.29; the same
+    disc meshed directly at 0.34: 0.833 and 0.189; the disc of 10⁶ triangles meshed directly: 0.754 and
+    0.202)."""
+    monkeypatch.setenv(mesh_cache.ENV, "off")
+    spec = TableSpec(shape="disc", size=(50.0,), cell_size=0.17)
+    assert geometry.refinements(spec) == 2
+    a = geometry._mesh_arrays(spec)
+    estimate = 2.31 * np.pi * 50.0 ** 2 / 0.17 ** 2
+    assert abs(len(a.cells) / estimate - 1) < 0.05, len(a.cells)
+    rim = np.unique(a.facets)
+    assert np.allclose(np.hypot(a.x[rim, 0], a.x[rim, 1]), 50.0, rtol=0, atol=1e-11)
+    assert len(a.facets) == len(rim) and set(a.facet_values.tolist()) == {1}      # one closed, tagged rim
+    x = a.x[a.cells]
+    e = [np.linalg.norm(x[:, (k + 1) % 3] - x[:, (k + 2) % 3], axis=1) for k in range(3)]
+    area = 0.5 * np.abs((x[:, 1, 0] - x[:, 0, 0]) * (x[:, 2, 1] - x[:, 0, 1]) - (x[:, 2, 0] - x[:, 0, 0]) * (x[:, 1, 1] - x[:, 0, 1]))
+    r_in = 2 * area / (e[0] + e[1] + e[2])
+    ratio = 2 * r_in / (e[0] * e[1] * e[2] / (4 * area))
+    assert ratio.min() >= 0.7 and r_in.min() >= 0.2 * 0.17, (ratio.min(), r_in.min() / 0.17)

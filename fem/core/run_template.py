@@ -53,8 +53,8 @@ def summary_of_run(scene: str, dimension: int, ranks: int, steps: int, t_reached
 class Progress:
     """Progress on stderr from rank 0: a bar on a terminal (every 0.5 s), else a line per 10%."""
 
-    def __init__(self, t_final: float, comm, enabled: bool = True):
-        self.t_final, self.enabled = t_final, enabled and comm.rank == 0
+    def __init__(self, t_final: float, comm, enabled: bool = True, label: str = "t"):
+        self.t_final, self.enabled, self.label = t_final, enabled and comm.rank == 0, label
         self.tty = sys.stderr.isatty()
         self.last, self.start, self.next_tenth = 0.0, time.perf_counter(), 1
 
@@ -66,13 +66,14 @@ class Progress:
         if not self.tty:
             if f * 10 >= self.next_tenth:
                 self.next_tenth = int(f * 10) + 1
-                sys.stderr.write(f"progress {100 * f:5.1f}%  t = {t:.6g}  {now - self.start:.1f} s\n")
+                sys.stderr.write(f"progress {100 * f:5.1f}%  {self.label} = {t:.6g}  {now - self.start:.1f} s\n")
             return
         if now - self.last < 0.5:
             return
         self.last = now
         bar = "#" * int(30 * f)
-        sys.stderr.write(f"\r[{bar:<30}] {100 * f:5.1f}%  t = {t:9.3f}  {now - self.start:6.1f} s")
+        value = f"{t:9.3f}" if self.label == "t" else f"{t:9.0f}"
+        sys.stderr.write(f"\r[{bar:<30}] {100 * f:5.1f}%  {self.label} = {value}  {now - self.start:6.1f} s")
         sys.stderr.flush()
 
     def done(self) -> None:

@@ -41,8 +41,10 @@ def mesh_hash(table) -> str | None:
 
 def scene_key(sc, table_hash: str) -> str:
     """What a restart must share with the run it continues: the model, θ_n, the table (a mesh file
-    by what it holds, not by its path), the heap and the scheme."""
+    by what it holds, not by its path), the heap, the scheme and a steady solve's [steady]."""
     key = {k: dataclasses.asdict(getattr(sc, k)) for k in ("model", "table", "heap", "scheme")}
+    if sc.steady is not None:                    # a steady solve's pseudo-time is not a run's time
+        key["steady"] = dataclasses.asdict(sc.steady)
     key["table"].pop("file", None)
     key["theta_n"] = sc.theta_n
     key["mesh_sha256"] = table_hash
@@ -65,6 +67,8 @@ def save(path: Path, sc, stepper, table, result, t: float, done: int, mass0: flo
     attrs = dict(kind=KIND, t=float(t), step=stepper.steps, mass0=float(mass0), min_R=float(stepper.min_R),
                  frames=int(done), scene=key, stage_evaluations=int(stepper.stage_evaluations),
                  drained_moved=float(moved))
+    if stepper.local is not None:                # a steady solve's settling streak (fem.table.steady)
+        attrs["steady_held"] = int(stepper.local.held)
 
     def fill(h5):
         h5.attrs.update(attrs)
@@ -112,6 +116,7 @@ class TableCheckpoint:
                 verify(h5, path, kind=KIND)
                 attrs = {k: h5.attrs[k] for k in ("t", "step", "mass0", "min_R", "frames", "scene",
                                                       "stage_evaluations", "drained_moved")}
+                attrs["steady_held"] = int(h5.attrs.get("steady_held", 0))
                 times = np.asarray(h5["frames/times"], dtype=float)
                 attrs["frame_times"] = list(times)
                 return {"attrs": attrs,
@@ -154,6 +159,9 @@ class TableCheckpoint:
         stepper.resume(h, R, d["outflow"] if d else None, self.t, int(self.attrs["step"]),
                        float(self.attrs["min_R"]))
         stepper.stage_evaluations = int(self.attrs["stage_evaluations"])
+        if stepper.local is not None:             # a steady solve: its streak, and whether it had settled
+            stepper.local.held = int(self.attrs["steady_held"])
+            stepper.settled = len(self.frame_times) > 0
         result.frames["h"] = [table.scatter_vertices(d["frames_h"][k] if d else None)
                               for k in range(len(self.frame_times))]
         result.frames["R"] = []

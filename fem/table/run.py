@@ -162,7 +162,7 @@ class TableRun(RunProblem):
         if self.local is None:
             self.bar = bar = Progress(times[-1], comm, progress)
         else:                                       # a steady solve's progress: its steps of max_steps
-            self.bar = Progress(sc.steady.max_steps, comm, progress)
+            self.bar = Progress(sc.steady.max_steps, comm, progress, label="step")
 
             def bar(t):
                 self.bar(self.stepper.steps)
@@ -183,6 +183,8 @@ class TableRun(RunProblem):
         if folder is not None and sc.output.fields:
             self.writer = TableXDMF(folder.path / "fields.xdmf", surf, table)
         if ckpt is not None:
+            if self.local is not None and ckpt.frame_times:   # a settled steady solve: its one frame's time
+                self.times = times = result.times = list(ckpt.frame_times)
             ckpt.check_scene(sc, table, times)
             self.done = ckpt.restore(stepper, table, result)
             self.mass0 = ckpt.mass0
@@ -199,7 +201,7 @@ class TableRun(RunProblem):
 
     def frame(self, t: float) -> None:
         if self.local is not None:                  # the steady solve's one frame, where it settled
-            self.times = [t]
+            self.times = self.result.times = [t]
         h, R, _ = self.stepper.state
         self.result.frames["h"].append(h.copy())
         self.result.frames["R"].append(R.copy())

@@ -219,7 +219,7 @@ def _validate_steady(sc: TableScene) -> None:
     st, src = sc.steady, sc.heap.source
     if s_bad := [k for k, ok in (("tolerance", 0 < st.tolerance < 1), ("residual", 0 < st.residual <= 1),
                                  ("window", st.window >= 1), ("max_steps", st.max_steps >= 1)) if not ok]:
-        raise SceneError(f"steady.{s_bad[0]} out of range: tolerance and residual in (0, 1), window and "
+        raise SceneError(f"steady.{s_bad[0]} out of range: tolerance in (0, 1), residual in (0, 1], window and "
                          f"max_steps ≥ 1; got {st}")
     if sc.scheme.layer != "fv":
         raise SceneError("a steady solve steps each triangle at its own bound: it needs the finite volume "

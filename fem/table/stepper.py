@@ -35,21 +35,23 @@ class TableControl:
         st.min_R = min(st.min_R, -float(neg_min))
         for record in st.records:
             record(st)
-        return self.dt(float(R_top))
+        dt = self.dt(float(R_top))
+        local = st.local
+        if local is not None:                  # a steady solve: settled, or out of steps
+            if local.settled:
+                st.settle()
+            elif st.steps >= local.spec.max_steps:
+                raise stepping.StepFailure(
+                    f"the steady solve has not settled after steady.max_steps = {local.spec.max_steps} steps "
+                    f"(flux balance {local.balance:.3g} against steady.tolerance = {local.spec.tolerance:g}, "
+                    f"residual {local.residual:.3g} against steady.residual = {local.spec.residual:g}): "
+                    "raise steady.max_steps, or the tolerances if the residual has stopped falling")
+        return dt
 
     def dt(self, R_top: float) -> float:
         st = self.st
         if st.local is not None:               # a steady solve: the smallest of every unknown's own bound
-            base = st.rate_bound()
-            if st.local.settled:
-                st.settle()
-            elif st.steps >= st.local.spec.max_steps:
-                raise stepping.StepFailure(
-                    f"the steady solve has not settled after steady.max_steps = {st.local.spec.max_steps} steps "
-                    f"(flux balance {st.local.balance:.3g} against steady.tolerance = {st.local.spec.tolerance:g}, "
-                    f"residual {st.local.residual:.3g} against steady.residual = {st.local.spec.residual:g}): "
-                    "raise steady.max_steps, or the tolerances if the residual has stopped falling")
-            return st.step_fraction * st.ssp * base
+            return st.step_fraction * st.ssp * st.rate_bound()
         if st.surf.fv is not None:             # each triangle's own bound, from the state's rates
             return st.step_fraction * st.ssp * st.rate_bound()
         return st.step_fraction * st.ssp * st.surf.stable_dt_at(R_top)

@@ -100,13 +100,16 @@ def figure(folder: Path):
     ax_map = fig.add_subplot(top[0, 0])
     busiest = int(np.argmax([float(np.max(R, initial=0.0)) for R in fr.R]))   # the frame of the thickest layer
     _draw_map(fig, ax_map, tri, fr, busiest)
+    summary = json.loads((folder / "summary.json").read_text())
+    steady = bool(summary["table"].get("steady"))        # a steady solve: its time is pseudo-time
     ax_q = fig.add_subplot(top[0, 1])
     t, rates = read_outflow(folder)
     for name, q in rates.items():
         ax_q.plot(t, q, label=name)
-    ax_q.set_xlabel("t [1/Γ]")
+    ax_q.set_xlabel("pseudo-time τ (a steady solve: not time)" if steady else "t [1/Γ]")
     ax_q.set_ylabel("outflow rate ∮ Q(R) s·n [d²Γ]")
-    ax_q.set_title("outflow through each open side")
+    ax_q.set_title("outflow through each open side, settling to the equilibrium" if steady
+                   else "outflow through each open side")
     if rates:
         ax_q.legend()
     hmax = max(float(np.max(h)) for h in fr.h) or 1.0
@@ -131,9 +134,9 @@ def figure(folder: Path):
         surfaces.append(ax)
     bar = cm.ScalarMappable(norm=Normalize(0.0, Rmax), cmap="viridis")
     fig.colorbar(bar, ax=surfaces, label="R [d] (the colour of the heaps h)", shrink=0.8, pad=0.01)
-    summary = json.loads((folder / "summary.json").read_text())
+    balance = "outflow / source − 1 at the equilibrium" if steady else "mass balance"
     fig.suptitle(f"{summary.get('scene', folder.name)}: {summary['table']['triangles']} triangles, "
-                 f"mass balance {summary['mass_balance']:.1e}   (below: the heap h at the output times, coloured by R)")
+                 f"{balance} {summary['mass_balance']:.1e}   (below: the heap h at the output times, coloured by R)")
     return fig, fr, tri
 
 

@@ -154,6 +154,6 @@ def test_the_steady_benchmark_compares_the_equilibria():
     rows, ratio = bench.measure("lshape", 30.0, 1, False)
     fv, steady = rows
     assert fv["kind"] == "fv" and steady["kind"] == "steady" and fv["triangles"] == steady["triangles"] > 100
-    assert ratio["evaluations_fv_over_steady"] == fv["stage_evaluations"] / steady["stage_evaluations"] > 5
+    assert fv["stage_evaluations"] > 5 * steady["stage_evaluations"] > 0 and ratio["evaluations_fv_over_steady"] > 5
     assert steady["outflow_rate_rel_max"] <= 1e-3 and steady["dh_rel_l1"] <= 1e-4, steady
     assert len(ratio["history"]) == steady["steps"] + 1 and ratio["history"][-1][1] <= 1e-4

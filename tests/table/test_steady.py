@@ -29,11 +29,14 @@ def _differences(surf, a, b) -> tuple[float, float]:
             float(surf.areas_cell @ np.abs(R1 - R2) / (surf.areas_cell @ np.abs(R1))))
 
 
-def _settled(result):
+def _settled(result, source_total: float):
+    """Settled, R ≥ 0, one frame at the time it settled, and Σ of the outflow rates = the source's total
+    (given by the caller: f₀ × the table's area) to the tolerance."""
     s = result.summary
     assert s["complete"] and s["table"]["steady"]["settled"], s["table"]["steady"]
     assert s["table"]["min_R_rel"] >= -1e-12
-    assert abs(s["mass_balance"]) <= s["table"]["steady"]["tolerance"]      # Σ outflow rates = source
+    q = sum(s["table"]["outflow"].values())
+    assert abs(q / source_total - 1.0) <= s["table"]["steady"]["tolerance"], (q, source_total)
     assert len(result.frames["h"]) == 1 and s["table"]["times"] == [s["t_reached"]]
 
 
@@ -44,7 +47,7 @@ def test_steady_solve_is_the_time_stepped_equilibrium_of_the_square_under_rain()
     triangle-stage evaluations (43 pseudo-time steps against 311)."""
     timed = table_run.run(exact2d.rain_scene())
     steady = table_run.run(_steady())
-    _settled(steady)
+    _settled(steady, 0.2 * 40.0 * 40.0)
     dh, dR = _differences(timed.surface, timed, steady)
     assert dh <= 1e-6 and dR <= 1e-5, (dh, dR)
     eq = exact2d.rain_equilibrium(steady)
@@ -62,12 +65,12 @@ def test_steady_solve_of_the_lshape_needs_a_tenth_of_the_evaluations():
     timed = table_run.run(table_scene.load(ROOT / "runs" / "rain_lshape.toml",
                                            ["table.cell_size=20", "output.times=[8000.0]"]))
     steady = table_run.run(table_scene.load(ROOT / "runs" / "rain_lshape_steady.toml", ["table.cell_size=20"]))
-    _settled(steady)
+    _settled(steady, 0.01 * (300.0 ** 2 - 150.0 ** 2))
     dh, dR = _differences(timed.surface, timed, steady)
     assert dh <= 1e-5 and dR <= 1e-3, (dh, dR)
     t, q = np.asarray(timed.outflow_t), np.asarray(timed.outflow_q)
-    n = len(t) // 4                                        # the last quarter: t = 6000 to 8000
-    rate = (q[-1] - q[-n]) / (t[-1] - t[-n])
+    lo = int(np.searchsorted(t, 6000.0))                   # the mean rate over t = 6000 to 8000
+    rate = (q[-1] - q[lo]) / (t[-1] - t[lo])
     steady_rate = np.array(list(steady.summary["table"]["outflow"].values()))
     assert np.allclose(steady_rate, rate, rtol=1e-4, atol=0), (steady_rate, rate)
     ratio = timed.summary["table"]["stage_evaluations"] / steady.summary["table"]["stage_evaluations"]
@@ -107,7 +110,8 @@ def test_steady_solve_needs_an_open_side():
 
 @pytest.mark.mpi
 def test_steady_solve_on_two_ranks_equals_one(tmp_path):
-    """The square under rain on 2 ranks settles on the same step, to the same outflow rates (1e-12)."""
+    """The L-shape under rain (30 d cells) on 2 ranks settles on the same step, to the same outflow rates
+    (1e-12)."""
     import shutil
 
     from conftest import run_cli, summary
@@ -127,9 +131,12 @@ def test_steady_solve_on_two_ranks_equals_one(tmp_path):
     assert s1["table"]["stage_evaluations"] == s2["table"]["stage_evaluations"]
 
 
-def test_a_steady_solve_stopped_by_a_signal_continues_bitwise(tmp_path, monkeypatch):
-    """SIGTERM during the square's steady solve (at its 20th step, before it settles): a checkpoint at that
-    step, and continued from it the solve settles on the same step with the same fields, bit for bit."""
+@pytest.mark.parametrize("stop_after", [20, 40])
+def test_a_steady_solve_stopped_by_a_signal_continues_bitwise(stop_after, tmp_path, monkeypatch):
+    """SIGTERM during the square's steady solve (43 steps; at step 20, and at step 40, inside the last
+    window of 10 settled steps): a checkpoint at that step, and continued from it the solve settles on
+    the same step with the same fields, bit for bit (the checkpoint keeps the settling streak).  A
+    settled solve continued again stays settled, with its one frame at the time it settled."""
     import signal
 
     import h5py
@@ -141,7 +148,7 @@ def test_a_steady_solve_stopped_by_a_signal_continues_bitwise(tmp_path, monkeypa
     update = steady_mod.LocalSteps.update
 
     def interrupted(self, *args):
-        if len(self.history) == 20:
+        if len(self.history) == stop_after + 1:            # the state after step `stop_after`
             signal.raise_signal(signal.SIGTERM)
         return update(self, *args)
 
@@ -150,10 +157,39 @@ def test_a_steady_solve_stopped_by_a_signal_continues_bitwise(tmp_path, monkeypa
         table_run.run(_steady(), out=tmp_path / "stopped")
     monkeypatch.setattr(steady_mod.LocalSteps, "update", update)
     rest = table_run.run(_steady(), out=tmp_path / "rest", restart=tmp_path / "stopped")
-    assert rest.summary["steps"] == full.summary["steps"] > 20
+    assert rest.summary["steps"] == full.summary["steps"] > stop_after
     assert rest.summary["table"]["stage_evaluations"] == full.summary["table"]["stage_evaluations"]
     assert rest.summary["table"]["outflow"] == full.summary["table"]["outflow"]
     with h5py.File(tmp_path / "full" / "fields.h5", "r") as fa, h5py.File(tmp_path / "rest" / "fields.h5", "r") as fb:
         assert sorted(fa) == sorted(fb)
         for name in ("h", "R"):
             assert np.array_equal(fa["frame0"][name][()], fb["frame0"][name][()]), name
+    again = table_run.run(_steady(), out=tmp_path / "again", restart=tmp_path / "rest")
+    assert again.summary["table"]["steady"]["settled"] and again.summary["steps"] == full.summary["steps"]
+    assert again.summary["table"]["times"] == full.summary["table"]["times"] == [full.summary["t_reached"]]
+
+
+def test_a_steady_checkpoint_is_not_continued_by_a_time_stepped_scene(tmp_path):
+    """The checkpoint's key holds [steady]: a time-stepped scene of the same table refuses it, and a
+    steady scene refuses a time-stepped run's checkpoint."""
+    table_run.run(_steady(), out=tmp_path / "steady")
+    timed = table_scene.from_dict({**RAIN, "output": {"times": [50.0]}}, name="rain_steady")
+    with pytest.raises(SceneError, match="different model, table, mesh, heap"):
+        table_run.run(timed, out=tmp_path / "timed", restart=tmp_path / "steady")
+    table_run.run(table_scene.from_dict({**RAIN, "output": {"times": [5.0]}}, name="rain_steady"),
+                  out=tmp_path / "timed5")
+    with pytest.raises(SceneError, match="different model, table, mesh, heap"):
+        table_run.run(_steady(), out=tmp_path / "steady2", restart=tmp_path / "timed5")
+
+
+def test_fem_view_of_a_steady_solve_says_pseudo_time(tmp_path):
+    """`fem view` of a steady solve: its one frame, and the outflow against pseudo-time, labelled so."""
+    from fem.core.output import pyplot
+    from fem.table import view
+
+    table_run.run(_steady(), out=tmp_path / "run")
+    fig, frames, _ = view.figure(tmp_path / "run")
+    labels = [ax.get_xlabel() for ax in fig.axes]
+    assert len(frames.times) == 1 and any(lab.startswith("pseudo-time") for lab in labels), labels
+    assert "outflow / source − 1 at the equilibrium" in fig._suptitle.get_text()
+    pyplot().close(fig)

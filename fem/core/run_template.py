@@ -123,7 +123,7 @@ def step_through(stepper, times, done: int, at_output, save=None, timing=None):
             solve += time.perf_counter() - t0
             if timing is not None:
                 timing(solve)
-            settled = getattr(stepper, "settled", False)
+            settled = stepper.settled
             if settled:                          # a steady solve: its one frame, where it settled
                 t = stepper.t
             at_output(t)

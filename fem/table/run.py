@@ -3,7 +3,6 @@
 checkpoint (fem.table.output, fem.table.checkpoint)."""
 from __future__ import annotations
 
-import ast
 import logging
 import time
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ from fem.core.errors import SceneError, SolverError
 from fem.core.run_template import Progress, RunProblem, execute, summary_of_run
 from fem.table import checkpoint as ckpt_mod
 from fem.table.output import CanonicalTable, TableXDMF, _write_outputs
-from fem.table.scene import TableScene, field_function
+from fem.table.scene import TableScene, depends_on_t, field_function
 from fem.table.stepper import TableStepper
 
 log = logging.getLogger(__name__)
@@ -135,7 +134,7 @@ class TableRun(RunProblem):
             _check_everywhere(comm, not np.all(np.isfinite(test)) or np.any(test < 0),
                               "heap.source must be finite and ≥ 0 (grains are poured, not taken)")
             surf.source = source
-            surf.source_steady = not _depends_on_t(sc.heap.source)
+            surf.source_steady = not depends_on_t(sc.heap.source)
         self.local = None
         if sc.steady is not None:                   # the equilibrium only (fem.table.steady)
             from fem.table.steady import LocalSteps
@@ -143,10 +142,11 @@ class TableRun(RunProblem):
             if not sides.open_tags:
                 raise SceneError("a steady solve needs an open side: on a closed table the poured mass has "
                                  "nowhere to go and there is no equilibrium")
-            _check_everywhere(comm, not np.all(surf.source(0.0) > 0),
+            rates = surf.source(0.0)              # constant in time (fem.table.scene)
+            _check_everywhere(comm, not np.all(rates > 0),
                               "a steady solve needs heap.source > 0 on every triangle (the equilibrium is "
                               "unique only so)")
-            self.local = LocalSteps(surf, sc.steady, surf.total(surf.source(0.0)))
+            self.local = LocalSteps(surf, sc.steady, surf.total(rates))
         finite_delta = np.where(np.isfinite(pts_v["delta"]), pts_v["delta"], 0.0)
         delta_max = comm.allreduce(float(np.max(finite_delta, initial=0.0)), op=MPI.MAX)
         self.events = sc.events(max(delta_max, 1e-12))
@@ -262,13 +262,6 @@ class TableRun(RunProblem):
 
 
 PSEUDO_TIME_CAP = 1e300       # a steady solve's goal: it ends where it settles (fem.table.steady)
-
-
-def _depends_on_t(expr) -> bool:
-    """Whether a field expression of the scene (a number or a string) uses the time t."""
-    if not isinstance(expr, str):
-        return False
-    return any(isinstance(node, ast.Name) and node.id == "t" for node in ast.walk(ast.parse(expr, mode="eval")))
 
 
 def _points(P, delta_of) -> dict:

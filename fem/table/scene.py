@@ -224,13 +224,18 @@ def _validate_steady(sc: TableScene) -> None:
     if sc.scheme.layer != "fv":
         raise SceneError("a steady solve steps each triangle at its own bound: it needs the finite volume "
                          f"(scheme.layer = \"fv\"), got scheme.layer = {sc.scheme.layer!r}")
-    if isinstance(src, str):
-        tree = scene_file.parse_field(src, "heap.source", FIELD_NAMES + ("t",))
-        if any(isinstance(n, ast.Name) and n.id == "t" for n in ast.walk(tree)):
-            raise SceneError("a steady solve needs a source constant in time; heap.source depends on t")
-    elif not src > 0:
+    if depends_on_t(src):
+        raise SceneError("a steady solve needs a source constant in time; heap.source depends on t")
+    if not isinstance(src, str) and not src > 0:
         raise SceneError("a steady solve is for pouring scenes: the equilibrium is unique only under a source "
                          f"> 0 on every triangle (heap.source = {src!r})")
+
+
+def depends_on_t(expr) -> bool:
+    """Whether a field expression of the scene (a number or a string) uses the time t."""
+    if not isinstance(expr, str):
+        return False
+    return any(isinstance(node, ast.Name) and node.id == "t" for node in ast.walk(ast.parse(expr, mode="eval")))
 
 
 def load(path, overrides=()) -> TableScene:

@@ -388,9 +388,9 @@ class TableScheme:
         xc = self.X[self.cells_h]
         e = [np.linalg.norm(xc[:, (k + 1) % 3] - xc[:, (k + 2) % 3], axis=1) for k in range(3)]
         area_c = self.areas_cell
-        alt = np.min(2 * area_c / np.maximum(np.maximum(e[0], e[1]), e[2]), initial=np.inf)
+        self.altitudes = 2 * area_c / np.maximum(np.maximum(e[0], e[1]), e[2])   # each owned triangle's smallest
         aop = np.min(area_c / (e[0] + e[1] + e[2]), initial=np.inf)
-        self.min_altitude = self.comm.allreduce(float(alt), op=MPI.MIN)
+        self.min_altitude = self.comm.allreduce(float(np.min(self.altitudes, initial=np.inf)), op=MPI.MIN)
         self.area_over_perimeter = self.comm.allreduce(float(aop), op=MPI.MIN)
         self.d_deposit = smodel.deposit_scale
         self._positive = float(m.exchange_rate(0.0)) == 0.0

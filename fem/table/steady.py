@@ -60,22 +60,16 @@ class LocalSteps:
     def __init__(self, surf, spec: SteadySpec, source_total: float):
         self.surf, self.spec, self.source_total = surf, spec, float(source_total)
         E = surf.smodel.model.exchange.max_rate()
-        xc = surf.X[surf.cells_h]
-        e = [np.linalg.norm(xc[:, (k + 1) % 3] - xc[:, (k + 2) % 3], axis=1) for k in range(3)]
-        altitude = 2.0 * surf.areas_cell / np.maximum(np.maximum(e[0], e[1]), e[2])
         from fem.core import compat         # (dolfinx: not needed to read a scene)
 
         rate = compat.function(surf.Vh, "heap_rate")         # E / a_i, the largest over every rank's triangles
         r = rate.x.array
         r[:] = 0.0
         for k in range(3):
-            np.maximum.at(r, surf.cells_h[:, k], E / altitude)
+            np.maximum.at(r, surf.cells_h[:, k], E / surf.altitudes)
         compat.ghost_reduce(rate, "max")
         self.heap_bound = 1.0 / r[: surf.nh]                 # each owned vertex's forward-Euler bound
-        fv = surf.fv
-        P = surf.X[fv.cells_all[: fv.owned]]
-        longest = np.max([np.linalg.norm(P[:, (k + 1) % 3] - P[:, (k + 2) % 3], axis=1) for k in range(3)], axis=0)
-        self.facet_rate = 3.0 * longest * fv.inv_area[: fv.owned]    # 3 max_e |e| / |T|
+        self.facet_rate = 6.0 / surf.altitudes               # 3 max_e |e| / |T| (|T| = max_e |e| × altitude / 2)
         self.D_h = np.ones(surf.nh)
         self.D_R = np.ones(surf.nR)
         self.balance = self.residual = np.inf

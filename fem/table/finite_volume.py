@@ -66,11 +66,11 @@ def _venkatakrishnan(room, change):
     the bound over the unlimited change): ≤ min(1, y) for y ≤ 2, so the bound holds, and smooth in y,
     where Barth–Jespersen's min(1, y) switches (a steady state then chatters at 1e-5).  φ_V ≥ 1 for
     y ≥ 2, where no limiting is needed; else one division: (r² + 2rc)/(r² + rc + 2c²)."""
-    if abs(room) >= 2.0 * abs(change):
-        return 1.0
     rc = room * change
     den = room * room + rc + 2.0 * change * change
-    return (room * room + 2.0 * rc) / den if den > 0.0 else 0.0      # (room, change both below 1e-154)
+    ratio = (room * room + 2.0 * rc) / (den if den > 0.0 else 1.0)   # computed always: selects, not branches
+    limited = ratio if den > 0.0 else 0.0                               # (room, change both below 1e-154)
+    return 1.0 if abs(room) >= 2.0 * abs(change) else limited
 
 
 @numba.njit(cache=True)
@@ -104,8 +104,7 @@ def limited_gradients(R, rdof, xc, nbr, fmid, owned, grad):
             phi = 1.0
             for k in range(3):               # every midpoint, the walls' too: R̄_T is their mean
                 dv = gx * (fmid[c, k, 0] - xc[c, 0]) + gy * (fmid[c, k, 1] - xc[c, 1])
-                if dv != 0.0:
-                    phi = min(phi, _venkatakrishnan(hi - rc if dv > 0.0 else lo - rc, dv))
+                phi = min(phi, _venkatakrishnan(hi - rc if dv > 0.0 else lo - rc, dv))     # 1 where dv = 0
             gx *= phi
             gy *= phi
         grad[c, 0] = gx

@@ -133,34 +133,49 @@ def apply_fits(values, ptr, idx, C, out):
         out[k, 2] = gy
 
 
+@numba.njit(cache=True, inline="always")
+def _fitted_corner(ux, uy, wx, wy, gi, gj, gl, dj, dl, kappa_i, inv_u, inv_w, inv_orient):
+    """The sector descent at a corner i (edges u to j and w to l, dj = h_j − h_i, dl = h_l − h_i) on the
+    corrected values of step 3, and 1.0 if a correction was not B (else 0.0).  gi, gj, gl: the blended
+    gradients (x, y) at i, j and l."""
+    gi_u = gi[0] * ux + gi[1] * uy
+    gj_u = gj[0] * ux + gj[1] * uy
+    bj = dj - gi_u
+    cj = minmod3(bj, 0.5 * kappa_i * (gj_u - gi_u), kappa_i * (gj_u - dj))
+    gi_w = gi[0] * wx + gi[1] * wy
+    gl_w = gl[0] * wx + gl[1] * wy
+    bl = dl - gi_w
+    cl = minmod3(bl, 0.5 * kappa_i * (gl_w - gi_w), kappa_i * (gl_w - dl))
+    limited = 1.0 if (cj != bj) | (cl != bl) else 0.0
+    return sector_descent_pre(ux, uy, wx, wy, dj - cj, dl - cl, inv_u, inv_w, inv_orient), limited
+
+
 @numba.njit(cache=True)
 def fitted_descent(X, cells, h, g, kappa, inv_len, inv_orient, H, limited):
     """H[i] ← the sector descent at i on the corrected values h_j − minmod(B, κ_i A, κ_i C) (module doc, step 3),
     maximised over this rank's triangles at i: κ_i = 1 is the corrected Hamiltonian's limiter (the fit not
     trusted), κ_i = 2 keeps B on a smooth heap.  limited[i] ← 1 if any correction at i was not B.
-    g, kappa: the blended gradients and κ of every local vertex (`blend_gradients`)."""
+    g, kappa: the blended gradients and κ of every local vertex (`blend_gradients`).  Each triangle's
+    corners, values and edges are read once (e_k is the edge opposite corner k, from corner k + 1 to k + 2)."""
     H[:] = 0.0
     limited[:] = 0.0
     for c in range(cells.shape[0]):
-        for k in range(3):
-            i, j, l = cells[c, k], cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
-            ux, uy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
-            wx, wy = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1]
-            gi_u = g[i, 0] * ux + g[i, 1] * uy
-            gj_u = g[j, 0] * ux + g[j, 1] * uy
-            dj = h[j] - h[i]
-            bj = dj - gi_u
-            kappa_i = kappa[i]
-            cj = minmod3(bj, 0.5 * kappa_i * (gj_u - gi_u), kappa_i * (gj_u - dj))
-            gi_w = g[i, 0] * wx + g[i, 1] * wy
-            gl_w = g[l, 0] * wx + g[l, 1] * wy
-            dl = h[l] - h[i]
-            bl = dl - gi_w
-            cl = minmod3(bl, 0.5 * kappa_i * (gl_w - gi_w), kappa_i * (gl_w - dl))
-            if cj != bj or cl != bl:
-                limited[i] = 1.0
-            H[i] = max(H[i], sector_descent_pre(ux, uy, wx, wy, dj - cj, dl - cl, inv_len[c, (k + 2) % 3],
-                                                inv_len[c, (k + 1) % 3], inv_orient[c]))
+        i0, i1, i2 = cells[c, 0], cells[c, 1], cells[c, 2]
+        h0, h1, h2 = h[i0], h[i1], h[i2]
+        g0, g1, g2 = (g[i0, 0], g[i0, 1]), (g[i1, 0], g[i1, 1]), (g[i2, 0], g[i2, 1])
+        e0x, e0y = X[i2, 0] - X[i1, 0], X[i2, 1] - X[i1, 1]
+        e1x, e1y = X[i0, 0] - X[i2, 0], X[i0, 1] - X[i2, 1]
+        e2x, e2y = X[i1, 0] - X[i0, 0], X[i1, 1] - X[i0, 1]
+        io, l0, l1, l2 = inv_orient[c], inv_len[c, 0], inv_len[c, 1], inv_len[c, 2]
+        v0, f0 = _fitted_corner(e2x, e2y, -e1x, -e1y, g0, g1, g2, h1 - h0, h2 - h0, kappa[i0], l2, l1, io)
+        v1, f1 = _fitted_corner(e0x, e0y, -e2x, -e2y, g1, g2, g0, h2 - h1, h0 - h1, kappa[i1], l0, l2, io)
+        v2, f2 = _fitted_corner(e1x, e1y, -e0x, -e0y, g2, g0, g1, h0 - h2, h1 - h2, kappa[i2], l1, l0, io)
+        H[i0] = max(H[i0], v0)
+        H[i1] = max(H[i1], v1)
+        H[i2] = max(H[i2], v2)
+        limited[i0] = max(limited[i0], f0)
+        limited[i1] = max(limited[i1], f1)
+        limited[i2] = max(limited[i2], f2)
 
 
 @numba.njit(cache=True)

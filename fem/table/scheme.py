@@ -181,35 +181,43 @@ def limit_to_bounds(cells_h, cells_R, R, means, neg_lo, hi):
 _interpolated_rate = numba.njit(cache=True, inline="always")(interpolated_rate)
 
 
+@numba.njit(cache=True, inline="always")
+def _edge_correction(ga_x, ga_y, gb_x, gb_y, ux, uy, dh):
+    """`curvature_correction` of the edge u = x_b − x_a, dh = h_b − h_a, from the gradients at its ends."""
+    gi = ga_x * ux + ga_y * uy
+    gj = gb_x * ux + gb_y * uy
+    return minmod3(0.5 * (gj - gi), dh - gi, gj - dh)
+
+
 @numba.njit(cache=True)
 def vertex_descent(X, cells, h, g, node_of_vertex, corrected, inv_len, inv_orient, H):
     """H[i] ← Ĥ_i, the 1-ring Hopf–Lax steepest descent of vertex i of the P1 field h as a maximum over its
     triangles (module doc), on curvature-corrected neighbour values h_j − ½ d·D²h·d if `corrected`.
     The correction of an edge is the same seen from either end (its three estimates change sign and
     order together), so each edge's is computed once per triangle.  g: the vertex-averaged gradients in
-    the rows node_of_vertex[i]; inv_len, inv_orient: `corner_geometry`."""
+    the rows node_of_vertex[i]; inv_len, inv_orient: `corner_geometry`.  Each triangle's corners, values
+    and edges are read once (e_k is the edge opposite corner k, from corner k + 1 to k + 2)."""
     H[:] = 0.0
-    corr = np.zeros(3)
     for c in range(cells.shape[0]):
-        for k in range(3):                      # the edge opposite corner k
-            if corrected:
-                a, b = cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
-                ga, gb = node_of_vertex[a], node_of_vertex[b]
-                ux, uy = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
-                dh = h[b] - h[a]
-                gi = g[ga, 0] * ux + g[ga, 1] * uy
-                gj = g[gb, 0] * ux + g[gb, 1] * uy
-                corr[k] = minmod3(0.5 * (gj - gi), dh - gi, gj - dh)
-            else:
-                corr[k] = 0.0
-        for k in range(3):
-            i, j, l = cells[c, k], cells[c, (k + 1) % 3], cells[c, (k + 2) % 3]
-            ux, uy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
-            wx, wy = X[l, 0] - X[i, 0], X[l, 1] - X[i, 1]
-            dj = h[j] - h[i] - corr[(k + 2) % 3]
-            dl = h[l] - h[i] - corr[(k + 1) % 3]
-            H[i] = max(H[i], sector_descent_pre(ux, uy, wx, wy, dj, dl, inv_len[c, (k + 2) % 3],
-                                                inv_len[c, (k + 1) % 3], inv_orient[c]))
+        i0, i1, i2 = cells[c, 0], cells[c, 1], cells[c, 2]
+        h0, h1, h2 = h[i0], h[i1], h[i2]
+        e0x, e0y = X[i2, 0] - X[i1, 0], X[i2, 1] - X[i1, 1]
+        e1x, e1y = X[i0, 0] - X[i2, 0], X[i0, 1] - X[i2, 1]
+        e2x, e2y = X[i1, 0] - X[i0, 0], X[i1, 1] - X[i0, 1]
+        c0 = c1 = c2 = 0.0
+        if corrected:
+            n0, n1, n2 = node_of_vertex[i0], node_of_vertex[i1], node_of_vertex[i2]
+            g0x, g0y, g1x, g1y, g2x, g2y = g[n0, 0], g[n0, 1], g[n1, 0], g[n1, 1], g[n2, 0], g[n2, 1]
+            c0 = _edge_correction(g1x, g1y, g2x, g2y, e0x, e0y, h2 - h1)
+            c1 = _edge_correction(g2x, g2y, g0x, g0y, e1x, e1y, h0 - h2)
+            c2 = _edge_correction(g0x, g0y, g1x, g1y, e2x, e2y, h1 - h0)
+        io, l0, l1, l2 = inv_orient[c], inv_len[c, 0], inv_len[c, 1], inv_len[c, 2]
+        v0 = sector_descent_pre(e2x, e2y, -e1x, -e1y, h1 - h0 - c2, h2 - h0 - c1, l2, l1, io)
+        v1 = sector_descent_pre(e0x, e0y, -e2x, -e2y, h2 - h1 - c0, h0 - h1 - c2, l0, l2, io)
+        v2 = sector_descent_pre(e1x, e1y, -e0x, -e0y, h0 - h2 - c1, h1 - h2 - c0, l1, l0, io)
+        H[i0] = max(H[i0], v0)
+        H[i1] = max(H[i1], v1)
+        H[i2] = max(H[i2], v2)
 
 
 @numba.njit(cache=True)

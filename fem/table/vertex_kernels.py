@@ -43,11 +43,10 @@ def sector_descent_pre(ux, uy, wx, wy, dj, dl, inv_u, inv_w, inv_orient):
     val = max(-dj * inv_u, -dl * inv_w)
     cu = -(ux * gy - uy * gx)                       # u × (−∇)
     cw = -(gx * wy - gy * wx)                       # (−∇) × w
-    if cu * inv_orient >= 0.0 and cw * inv_orient >= 0.0:
-        g2 = gx * gx + gy * gy
-        if g2 > val * val or val < 0.0:
-            val = math.sqrt(g2)
-    return val
+    g2 = gx * gx + gy * gy
+    inside = (cu * inv_orient >= 0.0) & (cw * inv_orient >= 0.0) & ((g2 > val * val) | (val < 0.0))
+    plane = math.sqrt(g2)                           # computed always: a select, not a branch
+    return plane if inside else val
 
 
 @numba.njit(cache=True)
@@ -101,9 +100,7 @@ def cell_layers(cells, areas, cells_R, R, layer, means):
 
 @numba.njit(cache=True, inline="always")
 def minmod3(a, b, c):
-    """The smallest of three numbers of one sign, else 0."""
-    if a > 0.0 and b > 0.0 and c > 0.0:
-        return min(a, b, c)
-    if a < 0.0 and b < 0.0 and c < 0.0:
-        return max(a, b, c)
-    return 0.0
+    """The smallest of three numbers of one sign, else 0 (selects, no branches)."""
+    lo = min(a, min(b, c))
+    hi = max(a, max(b, c))
+    return lo if lo > 0.0 else (hi if hi < 0.0 else 0.0)

@@ -99,8 +99,9 @@ def limited_gradients(R, rdof, xc, nbr, fmid, owned, grad):
         det = a11 * a22 - a12 * a12
         gx = gy = 0.0
         if count >= 2 and det > 1e-12 * (a11 + a22) * (a11 + a22):
-            gx = (a22 * b1 - a12 * b2) / det
-            gy = (a11 * b2 - a12 * b1) / det
+            inv = 1.0 / det
+            gx = (a22 * b1 - a12 * b2) * inv
+            gy = (a11 * b2 - a12 * b1) * inv
             phi = 1.0
             for k in range(3):               # every midpoint, the walls' too: R̄_T is their mean
                 dv = gx * (fmid[c, k, 0] - xc[c, 0]) + gy * (fmid[c, k, 1] - xc[c, 1])

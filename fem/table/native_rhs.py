@@ -14,7 +14,8 @@ and state, reuses them instead of evaluating them again.
 
 numba caches this callback by this file's stamp only: after a change to the kernels it calls (fem.table.scheme,
 fem.table.finite_volume, fem.table.vertex_kernels, fem.table.fitted) an old cache of it would keep the old
-kernels, so such a change touches this file too, or clears `fem/table/__pycache__`.
+kernels, so such a change touches this file too (as the reciprocals of the exchange did), or clears
+`fem/table/__pycache__`.
 
 Used on one rank, for the finite volume with any of the three Hamiltonians (corrected, hopf-lax, fitted), the
 vertex direction and no source or one constant in time (`eligible`); every other case keeps the Python

@@ -137,9 +137,8 @@ def exchange_to_cells(cells, R, Rbar, erosion, deposition, uniform_erosion, out)
         for k in range(3):
             i = cells[c, k]
             share = r / Rbar[i] if Rbar[i] > 0.0 else 0.0
-            total += (erosion[i] if uniform_erosion else erosion[i] * share) / 3.0
-            total -= deposition[i] * share / 3.0
-        out[c] = total
+            total += (erosion[i] if uniform_erosion else erosion[i] * share) - deposition[i] * share
+        out[c] = total / 3.0
 
 
 @numba.njit(cache=True)
@@ -233,11 +232,12 @@ def heap_vertices_and_cells(H, layer, weight, fixed, theta_n, saturated, v_uh, x
     """The vertex rates, E (Ĥ − θ_n)± with E from the mean layer R̄_i = layer/weight (in place; 0 on open
     edges; saturated: E = v_uh for erosion and v_uh min(1, R̄/d) for deposition), dh[:len(dh)] ← dep − ero,
     and the triangles' exchange sources (`exchange_to_cells`)."""
+    inv_d = 1.0 / d_deposit
     for i in range(H.shape[0]):
         mean = layer[i] / weight[i] if weight[i] > 0 else layer[i]
         layer[i] = mean
         if saturated:
-            e_ero, e_dep = v_uh, v_uh * min(1.0, mean / d_deposit)
+            e_ero, e_dep = v_uh, v_uh * min(1.0, mean * inv_d)
         else:
             e_ero = e_dep = _interpolated_rate(v_uh, xi_prime, mean)
         excess = H[i] - theta_n
@@ -286,8 +286,9 @@ def _vertex_gradients(X, cells, cells_g, areas, h, g, weight_g):
     vertex_gradient_sums(X, cells, cells_g, areas, h, g)
     for r in range(g.shape[0]):
         if weight_g[r, 0] > 0:
-            g[r, 0] /= weight_g[r, 0]
-            g[r, 1] /= weight_g[r, 0]
+            inv = 1.0 / weight_g[r, 0]
+            g[r, 0] *= inv
+            g[r, 1] *= inv
 
 
 @dataclass(frozen=True)

@@ -16,9 +16,9 @@ def p1_gradient(X, cells, h, c):
     a, b, e = cells[c, 0], cells[c, 1], cells[c, 2]
     x1, y1 = X[b, 0] - X[a, 0], X[b, 1] - X[a, 1]
     x2, y2 = X[e, 0] - X[a, 0], X[e, 1] - X[a, 1]
-    det = x1 * y2 - x2 * y1
+    inv = 1.0 / (x1 * y2 - x2 * y1)
     d1, d2 = h[b] - h[a], h[e] - h[a]
-    return (d1 * y2 - d2 * y1) / det, (x1 * d2 - x2 * d1) / det
+    return (d1 * y2 - d2 * y1) * inv, (x1 * d2 - x2 * d1) * inv
 
 
 @numba.njit(cache=True, inline="always")

@@ -1,0 +1,72 @@
+"""The delivered 2-D scenes as they are: triangles, steps, stage evaluations and the solve time, native and Python.
+
+    .venv/bin/python benchmarks/table_scenes.py --out results/table_scenes [--repeats 2] [--scenes cone,...]
+
+Each scene file of `runs/` with a table (the cone, the poured disc, the seeded cone, rain on the L-shape and its
+steady solve) runs as `fem run` makes it (fem.table.run.run in this process, no files), `--repeats` times with
+TS calling the compiled stage (fem.table.native_rhs) and as often with petsc4py's Python callback, in turn;
+the fields of the two are bitwise the same (checked).  The time is the summary's solve time.  Writes
+table_scenes.csv/.json (one row per scene: the summary's figures and the times of each repeat).
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from prologue import ROOT, parser  # noqa: E402  (first: the checkout's fem)
+
+SCENES = ("cone", "pour_disc", "seeded_cone", "rain_lshape", "rain_lshape_steady")
+
+
+def _run(scene: str, native: bool) -> tuple[dict, np.ndarray]:
+    from fem.table import native_rhs, run as table_run, scene as table_scene
+
+    sc = table_scene.load(ROOT / "runs" / f"{scene}.toml", ["output.fields=false"])
+    eligible = native_rhs.eligible
+    if not native:
+        native_rhs.eligible = lambda surf: False
+    try:
+        result = table_run.run(sc)
+    finally:
+        native_rhs.eligible = eligible
+    return result.summary, result.frames["R"][-1]
+
+
+def main(argv=None) -> list[dict]:
+    ap = parser(__doc__, "table_scenes")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    args = ap.parse_args(argv)
+    from fem.core.output import write_table
+
+    rows = []
+    for scene in args.scenes.split(","):
+        times = {"native": [], "python": []}
+        for _ in range(args.repeats):
+            for kind in ("native", "python"):
+                summary, R = _run(scene, kind == "native")
+                times[kind].append(summary["wall_s"]["solve"])
+                if kind == "native":
+                    first, R_native = summary, R
+                elif not np.array_equal(R, R_native):
+                    raise SystemExit(f"table_scenes: {scene}: the native and the Python callback's layers differ")
+        t = first["table"]
+        row = {"scene": scene, "triangles": t["triangles"], "steps": first["steps"],
+               "stage_evaluations": t["stage_evaluations"], "rhs": t["rhs"],
+               "native_s": " ".join(f"{v:.3g}" for v in times["native"]),
+               "python_s": " ".join(f"{v:.3g}" for v in times["python"]),
+               "native_median_s": float(np.median(times["native"])), "python_median_s": float(np.median(times["python"])),
+               "mass_balance": first["mass_balance"], "min_R": t["min_R"],
+               "outflow": float(sum(t["outflow"].values()))}
+        rows.append(row)
+        print(f"{scene:20s} {row['triangles']:6d} triangles, {row['steps']:5d} steps, {row['stage_evaluations']:.3g} "
+              f"evaluations ({row['rhs']}): native {row['native_s']} s, Python {row['python_s']} s; mass balance "
+              f"{row['mass_balance']:.2g}, min R {row['min_R']:.2g}, outflow {row['outflow']:.6g}", flush=True)
+    write_table(args.out, "table_scenes", rows)
+    return rows
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.WARNING)
+    main()

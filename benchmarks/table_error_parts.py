@@ -15,7 +15,9 @@ areas, as `fem convergence` measures it), split into parts that add up to it or 
   to it) and the imprint of each ring (fem.table.imprint).
 
 The finite volume, one rank, the Hamiltonians in turn at each cell size; errors only (no times).
-Writes table_error_parts.csv/.json and .png.
+`--exact-direction` adds the strip's runs with the layer rolling along the exact direction (down the
+strip) in place of the heap's −∇h/|∇h| (petsc4py's callback, the heap as computed): a study of what the
+direction costs, not a scheme.  Writes table_error_parts.csv/.json and .png.
 """
 from __future__ import annotations
 
@@ -58,7 +60,32 @@ def cone_parts(ref, P, w, R, k: int) -> dict:
             "imprint_rings": [float(v) for v in found.ring], "imprint_r": found.r_inner.tolist()}
 
 
-def run(scene: str, cells: int, hamiltonian: str) -> dict:
+def _along_the_strip(down: np.ndarray):
+    """A context in which every TableScheme's layer rolls along the unit vector −down (the study)."""
+    import contextlib
+
+    from fem.table import native_rhs
+    from fem.table.scheme import TableScheme
+
+    @contextlib.contextmanager
+    def context():
+        exchange, eligible = TableScheme.exchange, native_rhs.eligible
+
+        def exact(self, dh):
+            exchange(self, dh)
+            g = self.grad_h.x.array.reshape(-1, 2)
+            g[:] = np.hypot(g[:, 0], g[:, 1])[:, None] * down[None, :]
+        TableScheme.exchange, native_rhs.eligible = exact, (lambda surf: False)
+        try:
+            yield
+        finally:
+            TableScheme.exchange, native_rhs.eligible = exchange, eligible
+    return context()
+
+
+def run(scene: str, cells: int, hamiltonian: str, exact_direction: bool = False) -> dict:
+    import contextlib
+
     from mpi4py import MPI
 
     from fem.reports.convergence import TableReference
@@ -70,11 +97,12 @@ def run(scene: str, cells: int, hamiltonian: str) -> dict:
         sc, table=dataclasses.replace(sc.table, cell_size=ref.L / cells),
         scheme=dataclasses.replace(sc.scheme, layer="fv", degree=0, hamiltonian=hamiltonian),
         output=dataclasses.replace(sc.output, times=tuple(repr(float(t)) for t in ref.times), fields=False))
-    result = table_run.run(sc, comm=MPI.COMM_SELF)
+    with _along_the_strip(ref.back[1]) if exact_direction else contextlib.nullcontext():
+        result = table_run.run(sc, comm=MPI.COMM_SELF)
     surf = result.surface
     P = surf.X[surf.cells_h].mean(axis=1)
     R = surf.cell_means(result.frames["R"][ref.i1])
-    row = {"scene": scene, "hamiltonian": hamiltonian, "cells": cells, "cell_size": ref.L / cells,
+    row = {"scene": scene, "hamiltonian": hamiltonian + (" (exact direction)" if exact_direction else ""), "cells": cells, "cell_size": ref.L / cells,
            "triangles": int(surf.ncells), "t1": ref.times[ref.i1]}
     if ref.kind == "strip":
         row.update(strip_parts(ref, P, surf.areas_cell, R, ref.i1, cells))
@@ -97,6 +125,7 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--strip-cells", default="21,40,80")
     ap.add_argument("--cone-cells", default="38,54,76")
     ap.add_argument("--hamiltonians", default="corrected,fitted")
+    ap.add_argument("--exact-direction", action="store_true", help="also the strip with the exact direction")
     args = ap.parse_args(argv)
     from fem.core.output import pyplot, write_table
 
@@ -107,6 +136,9 @@ def main(argv=None) -> list[dict]:
             for ham in hams:
                 rows.append(run(scene, cells, ham))
                 print(_line(rows[-1]), flush=True)
+                if scene == "strip30" and args.exact_direction:
+                    rows.append(run(scene, cells, ham, exact_direction=True))
+                    print(_line(rows[-1]), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     flat = []
     for r in rows:

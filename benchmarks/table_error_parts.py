@@ -60,8 +60,9 @@ def cone_parts(ref, P, w, R, k: int) -> dict:
             "imprint_rings": [float(v) for v in found.ring], "imprint_r": found.r_inner.tolist()}
 
 
-def _along_the_strip(down: np.ndarray):
-    """A context in which every TableScheme's layer rolls along the unit vector −down (the study)."""
+def _along_the_strip(uphill: np.ndarray):
+    """A context in which every TableScheme's layer rolls down the unit vector `uphill` (the study): its
+    direction s = −∇h/|∇h| reads ∇h = |∇h| uphill."""
     import contextlib
 
     from fem.table import native_rhs
@@ -74,7 +75,7 @@ def _along_the_strip(down: np.ndarray):
         def exact(self, dh):
             exchange(self, dh)
             g = self.grad_h.x.array.reshape(-1, 2)
-            g[:] = np.hypot(g[:, 0], g[:, 1])[:, None] * down[None, :]
+            g[:] = np.hypot(g[:, 0], g[:, 1])[:, None] * uphill[None, :]
         TableScheme.exchange, native_rhs.eligible = exact, (lambda surf: False)
         try:
             yield

@@ -2,10 +2,10 @@
 
     .venv/bin/python benchmarks/table_scenes.py --out results/table_scenes [--repeats 2] [--scenes cone,...]
 
-Each scene file of `runs/` with a table (the cone, the poured disc, the seeded cone, rain on the L-shape and its
-steady solve) runs as `fem run` makes it (fem.table.run.run in this process, no files), `--repeats` times with
+Each delivered 2-D scene of `runs/` (the cone, the poured disc, the seeded cone, rain on the L-shape and its
+steady solve; not the report's and the large cone's) runs as `fem run` makes it (fem.table.run.run in this process, no files), `--repeats` times with
 TS calling the compiled stage (fem.table.native_rhs) and as often with petsc4py's Python callback, in turn;
-the fields of the two are bitwise the same (checked).  The time is the summary's solve time.  Writes
+the two give the same steps and evaluations and bitwise the same last frame of h and R (checked).  The time is the summary's solve time.  Writes
 table_scenes.csv/.json (one row per scene: the summary's figures and the times of each repeat).
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from prologue import ROOT, parser  # noqa: E402  (first: the checkout's fem)
 SCENES = ("cone", "pour_disc", "seeded_cone", "rain_lshape", "rain_lshape_steady")
 
 
-def _run(scene: str, native: bool) -> tuple[dict, np.ndarray]:
+def _run(scene: str, native: bool) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
     from fem.table import native_rhs, run as table_run, scene as table_scene
 
     sc = table_scene.load(ROOT / "runs" / f"{scene}.toml", ["output.fields=false"])
@@ -30,7 +30,7 @@ def _run(scene: str, native: bool) -> tuple[dict, np.ndarray]:
         result = table_run.run(sc)
     finally:
         native_rhs.eligible = eligible
-    return result.summary, result.frames["R"][-1]
+    return result.summary, (result.frames["h"][-1], result.frames["R"][-1])
 
 
 def main(argv=None) -> list[dict]:
@@ -45,19 +45,21 @@ def main(argv=None) -> list[dict]:
         times = {"native": [], "python": []}
         for _ in range(args.repeats):
             for kind in ("native", "python"):
-                summary, R = _run(scene, kind == "native")
+                summary, fields = _run(scene, kind == "native")
                 times[kind].append(summary["wall_s"]["solve"])
                 if kind == "native":
-                    first, R_native = summary, R
-                elif not np.array_equal(R, R_native):
-                    raise SystemExit(f"table_scenes: {scene}: the native and the Python callback's layers differ")
-        t = first["table"]
-        row = {"scene": scene, "triangles": t["triangles"], "steps": first["steps"],
+                    native, fields_native = summary, fields
+                elif (summary["steps"] != native["steps"]
+                      or summary["table"]["stage_evaluations"] != native["table"]["stage_evaluations"]
+                      or not all(np.array_equal(a, b) for a, b in zip(fields, fields_native))):
+                    raise SystemExit(f"table_scenes: {scene}: the native and the Python callback's runs differ")
+        t = native["table"]
+        row = {"scene": scene, "triangles": t["triangles"], "steps": native["steps"],
                "stage_evaluations": t["stage_evaluations"], "rhs": t["rhs"],
                "native_s": " ".join(f"{v:.3g}" for v in times["native"]),
                "python_s": " ".join(f"{v:.3g}" for v in times["python"]),
                "native_median_s": float(np.median(times["native"])), "python_median_s": float(np.median(times["python"])),
-               "mass_balance": first["mass_balance"], "min_R": t["min_R"],
+               "mass_balance": native["mass_balance"], "min_R": t["min_R"],
                "outflow": float(sum(t["outflow"].values()))}
         rows.append(row)
         print(f"{scene:20s} {row['triangles']:6d} triangles, {row['steps']:5d} steps, {row['stage_evaluations']:.3g} "

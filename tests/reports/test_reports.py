@@ -157,3 +157,48 @@ def test_the_steady_benchmark_compares_the_equilibria():
     assert fv["stage_evaluations"] > 5 * steady["stage_evaluations"] > 0 and ratio["evaluations_fv_over_steady"] > 5
     assert steady["outflow_rate_rel_max"] <= 1e-3 and steady["dh_rel_l1"] <= 1e-4, steady
     assert len(ratio["history"]) == steady["steps"] + 1 and ratio["history"][-1][1] <= 1e-4
+
+
+def _bench(name):
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def test_the_strip_error_splits_into_its_parts_along_and_across():
+    """benchmarks/table_error_parts.py: on the strip an error constant in each bin along it is all "along",
+    one with zero mean in every bin all "across" and in the tenth of the width where it lies, and the two
+    parts bound any error."""
+    from fem.reports.convergence import TableReference
+    from fem.table import scene as table_scene
+
+    bench = _bench("table_error_parts")
+    ref = TableReference(table_scene.load(REPO / "runs" / "strip30.toml"))
+    rng = np.random.default_rng(3)
+    n, cells = 4000, 40
+    x, y = rng.uniform(0.0, ref.L, n), rng.uniform(-5.0, 5.0, n)         # the strip's own coordinates
+    P = np.stack([y, x - 0.5 * ref.L], axis=1) @ ref.back                  # back to the table's
+    w = rng.uniform(0.5, 1.5, n)
+    exact = ref.R(P, ref.i1)
+    norm = np.sum(w * np.abs(exact))
+    b = np.clip((x / ref.L * cells).astype(int), 0, cells - 1)             # the benchmark's bins along the strip
+    bump = 0.01 * np.sin((b + 0.5) / cells * ref.L / 7.0)                  # constant in each bin
+    along = bench.strip_parts(ref, P, w, exact + bump, ref.i1, cells)
+    assert along["across"] < 1e-14 and abs(along["along"] - along["rel_l1_R"]) < 1e-14
+    assert abs(along["rel_l1_R"] - np.sum(w * np.abs(bump)) / norm) < 1e-14
+    wall = np.where(y > 4.0, 0.01, 0.0)                                    # at one wall, less its bin means
+    wall -= (np.bincount(b, w * wall, cells) / np.bincount(b, w, cells))[b]
+    across = bench.strip_parts(ref, P, w, exact + wall, ref.i1, cells)
+    assert across["along"] < 1e-14 and abs(across["across"] - across["rel_l1_R"]) < 1e-14
+    assert across["parts"][-1] > 4 * max(across["parts"][:-1])
+    both = bench.strip_parts(ref, P, w, exact + 0.01 * np.sin(x / 7.0) + wall, ref.i1, cells)   # any error
+    assert both["rel_l1_R"] <= both["along"] + both["across"] + 1e-15
+
+
+def test_the_scenes_benchmark_runs_a_scene_both_ways():
+    """benchmarks/table_scenes.py: a delivered scene with the native stage and petsc4py's callback, the same
+    steps and fields (it stops otherwise), both timed."""
+    bench = _bench("table_scenes")
+    summary, (h, R) = bench._run("seeded_cone", True)
+    assert summary["table"]["rhs"] == "native" and summary["steps"] > 100 and np.all(R >= 0)

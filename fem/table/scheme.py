@@ -113,13 +113,19 @@ class TableModel:
 
 
 @numba.njit(cache=True, inline="always")
-def curvature_correction(h, g, i, j, ux, uy):
-    """½ d·D²h·d along the edge d = x_j − x_i, the minmod of three estimates that agree on a smooth
-    heap (½ d·(g_j − g_i), h_j − h_i − g_i·d and g_j·d − (h_j − h_i)) and not across a kink."""
-    dh = h[j] - h[i]
-    gi = g[i, 0] * ux + g[i, 1] * uy
-    gj = g[j, 0] * ux + g[j, 1] * uy
+def edge_correction(ga_x, ga_y, gb_x, gb_y, ux, uy, dh):
+    """½ d·D²h·d along the edge d = u = x_b − x_a (dh = h_b − h_a), the minmod of three estimates from the
+    gradients g_a, g_b at its ends that agree on a smooth heap (½ d·(g_b − g_a), dh − g_a·d and
+    g_b·d − dh) and not across a kink."""
+    gi = ga_x * ux + ga_y * uy
+    gj = gb_x * ux + gb_y * uy
     return minmod3(0.5 * (gj - gi), dh - gi, gj - dh)
+
+
+@numba.njit(cache=True, inline="always")
+def curvature_correction(h, g, i, j, ux, uy):
+    """`edge_correction` of the edge from vertex i to j (d = x_j − x_i) of the field h, gradients g."""
+    return edge_correction(g[i, 0], g[i, 1], g[j, 0], g[j, 1], ux, uy, h[j] - h[i])
 
 
 @numba.njit(cache=True)
@@ -180,14 +186,6 @@ def limit_to_bounds(cells_h, cells_R, R, means, neg_lo, hi):
 _interpolated_rate = numba.njit(cache=True, inline="always")(interpolated_rate)
 
 
-@numba.njit(cache=True, inline="always")
-def _edge_correction(ga_x, ga_y, gb_x, gb_y, ux, uy, dh):
-    """`curvature_correction` of the edge u = x_b − x_a, dh = h_b − h_a, from the gradients at its ends."""
-    gi = ga_x * ux + ga_y * uy
-    gj = gb_x * ux + gb_y * uy
-    return minmod3(0.5 * (gj - gi), dh - gi, gj - dh)
-
-
 @numba.njit(cache=True)
 def vertex_descent(X, cells, h, g, node_of_vertex, corrected, inv_len, inv_orient, H):
     """H[i] ← Ĥ_i, the 1-ring Hopf–Lax steepest descent of vertex i of the P1 field h as a maximum over its
@@ -207,9 +205,9 @@ def vertex_descent(X, cells, h, g, node_of_vertex, corrected, inv_len, inv_orien
         if corrected:
             n0, n1, n2 = node_of_vertex[i0], node_of_vertex[i1], node_of_vertex[i2]
             g0x, g0y, g1x, g1y, g2x, g2y = g[n0, 0], g[n0, 1], g[n1, 0], g[n1, 1], g[n2, 0], g[n2, 1]
-            c0 = _edge_correction(g1x, g1y, g2x, g2y, e0x, e0y, h2 - h1)
-            c1 = _edge_correction(g2x, g2y, g0x, g0y, e1x, e1y, h0 - h2)
-            c2 = _edge_correction(g0x, g0y, g1x, g1y, e2x, e2y, h1 - h0)
+            c0 = edge_correction(g1x, g1y, g2x, g2y, e0x, e0y, h2 - h1)
+            c1 = edge_correction(g2x, g2y, g0x, g0y, e1x, e1y, h0 - h2)
+            c2 = edge_correction(g0x, g0y, g1x, g1y, e2x, e2y, h1 - h0)
         io, l0, l1, l2 = inv_orient[c], inv_len[c, 0], inv_len[c, 1], inv_len[c, 2]
         v0 = sector_descent_pre(e2x, e2y, -e1x, -e1y, h1 - h0 - c2, h2 - h0 - c1, l2, l1, io)
         v1 = sector_descent_pre(e0x, e0y, -e2x, -e2y, h2 - h1 - c0, h0 - h1 - c2, l0, l2, io)

@@ -65,22 +65,24 @@ def _along_the_strip(uphill: np.ndarray):
     direction s = −∇h/|∇h| reads ∇h = |∇h| uphill."""
     import contextlib
 
-    from fem.table import native_rhs
+    from table_native_rhs import python_callback
+
     from fem.table.scheme import TableScheme
 
     @contextlib.contextmanager
     def context():
-        exchange, eligible = TableScheme.exchange, native_rhs.eligible
+        exchange = TableScheme.exchange
 
         def exact(self, dh):
             exchange(self, dh)
             g = self.grad_h.x.array.reshape(-1, 2)
             g[:] = np.hypot(g[:, 0], g[:, 1])[:, None] * uphill[None, :]
-        TableScheme.exchange, native_rhs.eligible = exact, (lambda surf: False)
+        TableScheme.exchange = exact
         try:
-            yield
+            with python_callback():
+                yield
         finally:
-            TableScheme.exchange, native_rhs.eligible = exchange, eligible
+            TableScheme.exchange = exchange
     return context()
 
 

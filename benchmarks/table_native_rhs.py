@@ -12,6 +12,8 @@ repeat, median and range.  Writes table_native_rhs.csv/.json and .png.
 """
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from prologue import ROOT, parser  # noqa: E402  (first: the checkout's fem)
@@ -22,19 +24,28 @@ CASES = (("strip30", 4.76, "corrected"), ("strip30", 3.57, "corrected"), ("strip
          ("cone40", 1.05, "fitted"))
 
 
+@contextlib.contextmanager
+def python_callback(on: bool = True):
+    """Within it (if `on`), every table run uses petsc4py's Python callback, not the native stage."""
+    from fem.table import native_rhs
+
+    eligible = native_rhs.eligible
+    if on:
+        native_rhs.eligible = lambda surf: False
+    try:
+        yield
+    finally:
+        native_rhs.eligible = eligible
+
+
 def _run(scene: str, cell: float, hamiltonian: str, native: bool) -> dict:
     """`fem run` of the scene at the cell size to t₁, in this process (fem.table.run.run: no files)."""
-    from fem.table import native_rhs, run as table_run, scene as table_scene
+    from fem.table import run as table_run, scene as table_scene
 
     sc = table_scene.load(ROOT / "runs" / f"{scene}.toml", [f"table.cell_size={cell}", 'output.times=["t1"]',
                                                                    f'scheme.hamiltonian="{hamiltonian}"'])
-    eligible = native_rhs.eligible
-    if not native:
-        native_rhs.eligible = lambda surf: False
-    try:
+    with python_callback(not native):
         result = table_run.run(sc)
-    finally:
-        native_rhs.eligible = eligible
     summary = result.summary
     return {"solve": summary["wall_s"]["solve"], "steps": summary["steps"], "rhs": summary["table"]["rhs"],
             "triangles": summary["table"]["triangles"], "R": result.frames["R"][-1]}

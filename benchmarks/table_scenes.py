@@ -20,17 +20,38 @@ SCENES = ("cone", "pour_disc", "seeded_cone", "rain_lshape", "rain_lshape_steady
 
 
 def _run(scene: str, native: bool) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
-    from fem.table import native_rhs, run as table_run, scene as table_scene
+    from table_native_rhs import python_callback
+
+    from fem.table import run as table_run, scene as table_scene
 
     sc = table_scene.load(ROOT / "runs" / f"{scene}.toml", ["output.fields=false"])
-    eligible = native_rhs.eligible
-    if not native:
-        native_rhs.eligible = lambda surf: False
-    try:
+    with python_callback(not native):
         result = table_run.run(sc)
-    finally:
-        native_rhs.eligible = eligible
     return result.summary, (result.frames["h"][-1], result.frames["R"][-1])
+
+
+def measure(scene: str, repeats: int) -> dict:
+    """The row of one scene: `repeats` runs with each callback, in turn (module doc)."""
+    times = {"native": [], "python": []}
+    for _ in range(repeats):
+        for kind in ("native", "python"):
+            summary, fields = _run(scene, kind == "native")
+            times[kind].append(summary["wall_s"]["solve"])
+            if kind == "native":
+                native, fields_native = summary, fields
+            elif (summary["steps"] != native["steps"]
+                  or summary["table"]["stage_evaluations"] != native["table"]["stage_evaluations"]
+                  or not all(np.array_equal(a, b) for a, b in zip(fields, fields_native))):
+                raise SystemExit(f"table_scenes: {scene}: the native and the Python callback's runs differ")
+    t = native["table"]
+    row = {"scene": scene, "triangles": t["triangles"], "steps": native["steps"],
+           "stage_evaluations": t["stage_evaluations"], "rhs": t["rhs"],
+           "native_s": " ".join(f"{v:.3g}" for v in times["native"]),
+           "python_s": " ".join(f"{v:.3g}" for v in times["python"]),
+           "native_median_s": float(np.median(times["native"])), "python_median_s": float(np.median(times["python"])),
+           "mass_balance": native["mass_balance"], "min_R": t["min_R"],
+           "outflow": float(sum(t["outflow"].values()))}
+    return row
 
 
 def main(argv=None) -> list[dict]:
@@ -42,25 +63,7 @@ def main(argv=None) -> list[dict]:
 
     rows = []
     for scene in args.scenes.split(","):
-        times = {"native": [], "python": []}
-        for _ in range(args.repeats):
-            for kind in ("native", "python"):
-                summary, fields = _run(scene, kind == "native")
-                times[kind].append(summary["wall_s"]["solve"])
-                if kind == "native":
-                    native, fields_native = summary, fields
-                elif (summary["steps"] != native["steps"]
-                      or summary["table"]["stage_evaluations"] != native["table"]["stage_evaluations"]
-                      or not all(np.array_equal(a, b) for a, b in zip(fields, fields_native))):
-                    raise SystemExit(f"table_scenes: {scene}: the native and the Python callback's runs differ")
-        t = native["table"]
-        row = {"scene": scene, "triangles": t["triangles"], "steps": native["steps"],
-               "stage_evaluations": t["stage_evaluations"], "rhs": t["rhs"],
-               "native_s": " ".join(f"{v:.3g}" for v in times["native"]),
-               "python_s": " ".join(f"{v:.3g}" for v in times["python"]),
-               "native_median_s": float(np.median(times["native"])), "python_median_s": float(np.median(times["python"])),
-               "mass_balance": native["mass_balance"], "min_R": t["min_R"],
-               "outflow": float(sum(t["outflow"].values()))}
+        row = measure(scene, args.repeats)
         rows.append(row)
         print(f"{scene:20s} {row['triangles']:6d} triangles, {row['steps']:5d} steps, {row['stage_evaluations']:.3g} "
               f"evaluations ({row['rhs']}): native {row['native_s']} s, Python {row['python_s']} s; mass balance "

@@ -198,7 +198,8 @@ def test_the_strip_error_splits_into_its_parts_along_and_across():
 
 def test_the_scenes_benchmark_runs_a_scene_both_ways():
     """benchmarks/table_scenes.py: a delivered scene with the native stage and petsc4py's callback, the same
-    steps and fields (it stops otherwise), both timed."""
+    steps, evaluations and last fields (it stops otherwise), both timed, its balance and R ≥ 0."""
     bench = _bench("table_scenes")
-    summary, (h, R) = bench._run("seeded_cone", True)
-    assert summary["table"]["rhs"] == "native" and summary["steps"] > 100 and np.all(R >= 0)
+    row = bench.measure("seeded_cone", 1)
+    assert row["rhs"] == "native" and row["steps"] > 100 and row["min_R"] >= 0 and row["triangles"] > 1000
+    assert row["native_median_s"] > 0 and row["python_median_s"] > 0 and abs(row["mass_balance"]) < 1e-10
